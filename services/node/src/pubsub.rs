@@ -1,0 +1,395 @@
+//! Typed publishers and subscribers for egoradar topics.
+
+use crate::Pacing;
+use anyhow::Result;
+use egoradar_types::msg::{HasStream, StreamHeader, FLAG_END_OF_STREAM};
+use egoradar_types::topics::{service_name, Delivery, Health, Topic};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+/// Samples a subscriber may hold unread: enough for a producer to run a few frames ahead,
+/// few enough that a multi-megabyte cube service stays small in shared memory.
+const SUBSCRIBER_BUFFER: usize = 4;
+const MAX_SUBSCRIBERS: usize = 8;
+/// Health has one publisher per process.
+const MAX_HEALTH_PUBLISHERS: usize = 32;
+
+/// Event ids on a topic's event service. A new publisher says hello; every subscriber then
+/// connects its receiving side and acknowledges, so a lossless producer never sends into a
+/// connection its subscriber has not opened yet (iceoryx2 drops those silently).
+const EVENT_SAMPLE: usize = 0;
+const EVENT_PUBLISHER_HELLO: usize = 1;
+const EVENT_SUBSCRIBER_ACK: usize = 2;
+/// How long a new publisher waits for existing subscribers to acknowledge.
+const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
+
+type Service<T> = PortFactory<ipc::Service, [<T as Topic>::Element], <T as Topic>::Header>;
+
+fn err<E: core::fmt::Debug>(what: String) -> impl FnOnce(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+/// Open (or create) the publish-subscribe service of topic `T` with the QoS every egoradar
+/// participant agrees on, so that whoever comes first creates the same service.
+fn open_service<T: Topic>(
+    node: &Node<ipc::Service>,
+    sensor: &str,
+    pacing: Pacing,
+) -> Result<Service<T>> {
+    let name = service_name(sensor, T::NAME);
+    let service_name = ServiceName::new(&name).map_err(err(format!("service name {name}")))?;
+    let is_health = T::NAME == Health::NAME;
+    let safe_overflow = is_health || T::DELIVERY == Delivery::Latched || pacing == Pacing::Live;
+    node.service_builder(&service_name)
+        .publish_subscribe::<[T::Element]>()
+        .user_header::<T::Header>()
+        .enable_safe_overflow(safe_overflow)
+        .history_size(if T::DELIVERY == Delivery::Latched { 1 } else { 0 })
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_publishers(if is_health { MAX_HEALTH_PUBLISHERS } else { 2 })
+        .max_nodes(MAX_HEALTH_PUBLISHERS + MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(err(format!(
+            "cannot open service {name} ({} pacing; a running pipeline with the other pacing uses this domain?)",
+            pacing.name()
+        )))
+}
+
+fn open_event(node: &Node<ipc::Service>, sensor: &str, topic: &str) -> Result<PortFactoryEvent> {
+    let name = service_name(sensor, topic);
+    let service_name = ServiceName::new(&name).map_err(err(format!("service name {name}")))?;
+    node.service_builder(&service_name)
+        .event()
+        .max_listeners(MAX_SUBSCRIBERS + 2)
+        .max_notifiers(MAX_HEALTH_PUBLISHERS)
+        .max_nodes(MAX_HEALTH_PUBLISHERS + MAX_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(err(format!("cannot open event service {name}")))
+}
+
+type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// Publishes topic `T`: loans the message in shared memory, lets the caller write it in place,
+/// sends, and wakes the subscribers. Numbers messages and counts what slow subscribers lost.
+pub struct TopicPublisher<T: Topic> {
+    _service: Service<T>,
+    publisher: Publisher<ipc::Service, [T::Element], T::Header>,
+    notifier: Notifier<ipc::Service>,
+    seq: u64,
+    /// Deliveries dropped because a subscriber's buffer stayed full past the deadline.
+    dropped: Arc<AtomicU64>,
+    service: String,
+}
+
+impl<T: Topic> TopicPublisher<T> {
+    /// `max_elements`: the largest slice expected; the publisher grows beyond it by powers of
+    /// two if needed (detections, trajectories), so it is a sizing hint, not a cap.
+    pub fn new(
+        node: &Node<ipc::Service>,
+        sensor: &str,
+        pacing: Pacing,
+        max_elements: usize,
+    ) -> Result<Self> {
+        let service = open_service::<T>(node, sensor, pacing)?;
+        let event = open_event(node, sensor, T::NAME)?;
+        let dropped = Arc::new(AtomicU64::new(0));
+        let counter = dropped.clone();
+        let deadline = match pacing {
+            Pacing::Live => std::time::Duration::ZERO,
+            Pacing::Lossless { deadline } => deadline,
+        };
+        let name = service_name(sensor, T::NAME);
+        let log_name = name.clone();
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(max_elements.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(2)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time < deadline {
+                    // Yield the core to the subscriber we are waiting for.
+                    std::thread::yield_now();
+                    BackpressureAction::Retry
+                } else {
+                    // Counted in `send` from the recipient shortfall; log now and then.
+                    if counter.load(Ordering::Relaxed) % 100 == 0 {
+                        tracing::warn!(
+                            "{log_name}: subscriber {:x} did not take a sample for {:?}; dropping it for that subscriber",
+                            info.receiver_port_id,
+                            info.elapsed_time
+                        );
+                    }
+                    BackpressureAction::DiscardData
+                }
+            })
+            .create()
+            .map_err(err(format!("cannot create publisher on {name}")))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(err(format!("cannot create notifier on {name}")))?;
+        let this = Self {
+            _service: service,
+            publisher,
+            notifier,
+            seq: 0,
+            dropped,
+            service: name,
+        };
+        if matches!(pacing, Pacing::Lossless { .. }) {
+            this.handshake(&event)?;
+        }
+        Ok(this)
+    }
+
+    /// Say hello until every subscriber already on the service has acknowledged (bounded).
+    fn handshake(&self, event: &PortFactoryEvent) -> Result<()> {
+        let expected = self._service.dynamic_config().number_of_subscribers();
+        if expected == 0 {
+            return Ok(());
+        }
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(err(format!("cannot create listener on {}", self.service)))?;
+        let _ = self.publisher.update_connections();
+        let start = std::time::Instant::now();
+        let mut acks = 0usize;
+        while acks < expected && start.elapsed() < HANDSHAKE_TIMEOUT {
+            self.notifier
+                .notify_with_custom_event_id(EventId::new(EVENT_PUBLISHER_HELLO))
+                .map_err(err(format!("cannot notify on {}", self.service)))?;
+            listener
+                .timed_wait(
+                    |e| {
+                        if e.id.as_value() == EVENT_SUBSCRIBER_ACK {
+                            acks += e.count as usize;
+                        }
+                    },
+                    std::time::Duration::from_millis(100),
+                )
+                .map_err(err(format!("waiting for subscribers on {}", self.service)))?;
+        }
+        if acks < expected {
+            tracing::warn!(
+                "{}: {acks} of {expected} subscribers acknowledged within {HANDSHAKE_TIMEOUT:?}",
+                self.service
+            );
+        }
+        Ok(())
+    }
+
+    /// Loan `count` elements, let `fill` write the header and the elements in place, send.
+    /// The kit sets the header's `seq`, `stamp_ns` and `count`; `fill` may add flags.
+    pub fn publish_with(
+        &mut self,
+        stamp_ns: u64,
+        count: usize,
+        fill: impl FnOnce(&mut T::Header, &mut [T::Element]) -> Result<()>,
+    ) -> Result<()> {
+        let mut sample = self.publisher.loan_slice(count).map_err(err(format!(
+            "cannot loan {count} elements on {}",
+            self.service
+        )))?;
+        let mut header = T::Header::default();
+        fill(&mut header, sample.payload_mut())?;
+        let stream = header.stream_mut();
+        stream.seq = self.seq;
+        stream.stamp_ns = stamp_ns;
+        stream.count = count as u32;
+        *sample.user_header_mut() = header;
+        self.send(sample)
+    }
+
+    /// Publish a header and a copy of `elements` (for small messages).
+    pub fn publish_copy(&mut self, header: T::Header, elements: &[T::Element]) -> Result<()> {
+        let stamp = header.stream().stamp_ns;
+        self.publish_with(stamp, elements.len(), |h, out| {
+            *h = header;
+            out.copy_from_slice(elements);
+            Ok(())
+        })
+    }
+
+    /// The last message of a finite stream: no elements, `FLAG_END_OF_STREAM`.
+    pub fn end_of_stream(&mut self, stamp_ns: u64) -> Result<()> {
+        self.publish_with(stamp_ns, 0, |h, _| {
+            h.stream_mut().flags |= FLAG_END_OF_STREAM;
+            Ok(())
+        })
+    }
+
+    fn send(
+        &mut self,
+        sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [T::Element], T::Header>,
+    ) -> Result<()> {
+        let subscribers = self._service.dynamic_config().number_of_subscribers();
+        let recipients = sample
+            .send()
+            .map_err(err(format!("cannot send on {}", self.service)))?;
+        // A subscriber whose buffer stayed full past the deadline, or that has not opened its
+        // side of the connection, did not get this message.
+        self.dropped.fetch_add(
+            subscribers.saturating_sub(recipients) as u64,
+            Ordering::Relaxed,
+        );
+        self.seq += 1;
+        self.notifier
+            .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE))
+            .map_err(err(format!("cannot notify on {}", self.service)))?;
+        Ok(())
+    }
+
+    /// Deliver history to subscribers that joined since the last send (latched topics).
+    pub fn update_connections(&self) {
+        if let Err(e) = self.publisher.update_connections() {
+            tracing::debug!("{}: update_connections: {e:?}", self.service);
+        }
+    }
+
+    pub fn sent(&self) -> u64 {
+        self.seq
+    }
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+    pub fn service_name(&self) -> &str {
+        &self.service
+    }
+    pub fn subscribers(&self) -> usize {
+        self._service.dynamic_config().number_of_subscribers()
+    }
+}
+
+/// Subscribes to topic `T`; attach [`TopicSubscriber::listener`] to a WaitSet and call
+/// [`TopicSubscriber::drain`] when it fires. Counts the messages it missed (sequence gaps).
+pub struct TopicSubscriber<T: Topic> {
+    _service: Service<T>,
+    subscriber: Subscriber<ipc::Service, [T::Element], T::Header>,
+    listener: Listener<ipc::Service>,
+    notifier: Notifier<ipc::Service>,
+    // Cells: `drain` takes `&self` so the listener can stay attached to a WaitSet meanwhile.
+    next_seq: RefCell<HashMap<u128, u64>>,
+    received: Cell<u64>,
+    missed: Cell<u64>,
+    finished: Cell<bool>,
+    service: String,
+}
+
+impl<T: Topic> TopicSubscriber<T> {
+    pub fn new(node: &Node<ipc::Service>, sensor: &str, pacing: Pacing) -> Result<Self> {
+        let service = open_service::<T>(node, sensor, pacing)?;
+        let name = service_name(sensor, T::NAME);
+        let mut builder = service.subscriber_builder().buffer_size(SUBSCRIBER_BUFFER);
+        if T::DELIVERY == Delivery::Latched {
+            builder = builder.history_request(1);
+        }
+        let subscriber = builder
+            .create()
+            .map_err(err(format!("cannot create subscriber on {name}")))?;
+        let event = open_event(node, sensor, T::NAME)?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(err(format!("cannot create listener on {name}")))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(err(format!("cannot create notifier on {name}")))?;
+        // Open the receiving side towards publishers that already exist (a restarted process
+        // joining a running pipeline).
+        let _ = subscriber.has_samples();
+        Ok(Self {
+            _service: service,
+            subscriber,
+            listener,
+            notifier,
+            next_seq: RefCell::new(HashMap::new()),
+            received: Cell::new(0),
+            missed: Cell::new(0),
+            finished: Cell::new(false),
+            service: name,
+        })
+    }
+
+    /// The event listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consume pending wake-ups and every sample waiting, in order. `on_message` sees each
+    /// header and its elements in shared memory (zero copy). An end-of-stream message marks the
+    /// subscriber finished and is passed on too. Returns the number of messages handled.
+    pub fn drain(
+        &self,
+        mut on_message: impl FnMut(&T::Header, &[T::Element]) -> Result<()>,
+    ) -> Result<usize> {
+        // Wake-ups carry no data, samples are the truth; but a publisher's hello asks us to
+        // connect to it and acknowledge.
+        let mut hello = false;
+        let _ = self
+            .listener
+            .try_wait(|e| hello |= e.id.as_value() == EVENT_PUBLISHER_HELLO);
+        if hello {
+            let _ = self.subscriber.has_samples();
+            self.notifier
+                .notify_with_custom_event_id(EventId::new(EVENT_SUBSCRIBER_ACK))
+                .map_err(err(format!("cannot acknowledge on {}", self.service)))?;
+        }
+        let mut handled = 0;
+        loop {
+            let sample = self
+                .subscriber
+                .receive()
+                .map_err(err(format!("cannot receive on {}", self.service)))?;
+            let Some(sample) = sample else { break };
+            let header = *sample.user_header();
+            self.account(sample.origin().value(), header.stream());
+            let count = (header.stream().count as usize).min(sample.payload().len());
+            on_message(&header, &sample.payload()[..count])?;
+            handled += 1;
+        }
+        Ok(handled)
+    }
+
+    fn account(&self, origin: u128, stream: &StreamHeader) {
+        self.received.set(self.received.get() + 1);
+        let mut next_seq = self.next_seq.borrow_mut();
+        let expected = next_seq.entry(origin).or_insert(stream.seq);
+        if stream.seq > *expected {
+            self.missed.set(self.missed.get() + stream.seq - *expected);
+        }
+        *expected = stream.seq + 1;
+        if stream.is_end_of_stream() {
+            self.finished.set(true);
+        }
+    }
+
+    /// True once an end-of-stream message has arrived.
+    pub fn finished(&self) -> bool {
+        self.finished.get()
+    }
+    pub fn received(&self) -> u64 {
+        self.received.get()
+    }
+    /// Messages lost to overflow or drop, from sequence gaps.
+    pub fn missed(&self) -> u64 {
+        self.missed.get()
+    }
+    pub fn service_name(&self) -> &str {
+        &self.service
+    }
+}
