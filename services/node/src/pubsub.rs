@@ -106,13 +106,11 @@ impl<T: Topic> TopicPublisher<T> {
         let service = open_service::<T>(node, sensor, pacing)?;
         let event = open_event(node, sensor, T::NAME)?;
         let dropped = Arc::new(AtomicU64::new(0));
-        let counter = dropped.clone();
         let deadline = match pacing {
             Pacing::Live => std::time::Duration::ZERO,
             Pacing::Lossless { deadline } => deadline,
         };
         let name = service_name(sensor, T::NAME);
-        let log_name = name.clone();
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(max_elements.max(1))
@@ -124,14 +122,6 @@ impl<T: Topic> TopicPublisher<T> {
                     std::thread::yield_now();
                     BackpressureAction::Retry
                 } else {
-                    // Counted in `send` from the recipient shortfall; log now and then.
-                    if counter.load(Ordering::Relaxed) % 100 == 0 {
-                        tracing::warn!(
-                            "{log_name}: subscriber {:x} did not take a sample for {:?}; dropping it for that subscriber",
-                            info.receiver_port_id,
-                            info.elapsed_time
-                        );
-                    }
                     BackpressureAction::DiscardData
                 }
             })
