@@ -1,0 +1,184 @@
+//! `[recorder]` section of a launch file (without `topics`, which the service strips).
+
+use crate::RecorderError;
+use serde::Deserialize;
+
+/// Chunk compression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    #[default]
+    Zstd,
+    Lz4,
+    None,
+}
+
+impl Compression {
+    /// The chunk `compression` string the MCAP spec uses.
+    pub fn mcap_name(self) -> &'static str {
+        match self {
+            Compression::Zstd => "zstd",
+            Compression::Lz4 => "lz4",
+            Compression::None => "",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    pub compression: Compression,
+    /// zstd level, 1..=19 (higher levels cannot keep up with cubes on one core).
+    pub zstd_level: u32,
+    /// A chunk is closed once this many uncompressed bytes are in it.
+    pub chunk_size_bytes: u64,
+    /// The open chunk is closed and written at least this often, so a SIGKILL loses at most
+    /// about this much. 0 writes every message as its own chunk.
+    pub flush_interval_s: f64,
+    /// Start a new file before one would grow past this many bytes.
+    pub split_size_bytes: Option<u64>,
+    /// Start a new file once its messages span this much receive time.
+    pub split_duration_s: Option<f64>,
+    /// File stem: `<base_name>.mcap` or `<base_name>_NNN.mcap`.
+    pub base_name: String,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            compression: Compression::Zstd,
+            zstd_level: 3,
+            chunk_size_bytes: 4 * 1024 * 1024,
+            flush_interval_s: 1.0,
+            split_size_bytes: None,
+            split_duration_s: None,
+            base_name: "recording".into(),
+        }
+    }
+}
+
+impl RecorderConfig {
+    /// Whether files rotate (which selects the numbered naming from the first file on).
+    pub fn splits(&self) -> bool {
+        self.split_size_bytes.is_some() || self.split_duration_s.is_some()
+    }
+
+    /// Refuse values that cannot work, naming the field.
+    pub fn validate(&self) -> Result<(), RecorderError> {
+        let bad =
+            |field: &'static str, reason: String| Err(RecorderError::Config { field, reason });
+        if self.compression == Compression::Zstd && !(1..=19).contains(&self.zstd_level) {
+            return bad(
+                "zstd_level",
+                format!("{} is not in 1..=19", self.zstd_level),
+            );
+        }
+        if self.chunk_size_bytes == 0 || self.chunk_size_bytes > 1 << 30 {
+            return bad(
+                "chunk_size_bytes",
+                format!("{} is not in 1..=1 GiB", self.chunk_size_bytes),
+            );
+        }
+        if !self.flush_interval_s.is_finite() || !(0.0..=3600.0).contains(&self.flush_interval_s) {
+            return bad(
+                "flush_interval_s",
+                format!("{} is not in 0..=3600 s", self.flush_interval_s),
+            );
+        }
+        if self.split_size_bytes == Some(0) {
+            return bad("split_size_bytes", "must be > 0".into());
+        }
+        if let Some(d) = self.split_duration_s {
+            if !d.is_finite() || d <= 0.0 {
+                return bad(
+                    "split_duration_s",
+                    format!("{d} is not a positive duration"),
+                );
+            }
+        }
+        let b = &self.base_name;
+        if b.is_empty()
+            || b == "."
+            || b == ".."
+            || b.contains(['/', '\\', '\0'])
+            || b.ends_with(".mcap")
+        {
+            return bad(
+                "base_name",
+                format!("{b:?} must be a plain file stem (no separators, no .mcap)"),
+            );
+        }
+        Ok(())
+    }
+
+    pub(crate) fn flush_interval(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(self.flush_interval_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_and_toml() {
+        let c: RecorderConfig = toml::from_str("").unwrap();
+        assert_eq!(c, RecorderConfig::default());
+        c.validate().unwrap();
+        let c: RecorderConfig = toml::from_str(
+            "compression = \"lz4\"\nsplit_size_bytes = 1000000\nbase_name = \"run\"",
+        )
+        .unwrap();
+        assert_eq!(c.compression, Compression::Lz4);
+        assert!(c.splits());
+        assert!(toml::from_str::<RecorderConfig>("topics = []").is_err());
+        assert!(toml::from_str::<RecorderConfig>("compression = \"gzip\"").is_err());
+    }
+
+    #[test]
+    fn invalid_fields_are_named() {
+        let cases: [(&str, RecorderConfig); 5] = [
+            (
+                "zstd_level",
+                RecorderConfig {
+                    zstd_level: 40,
+                    ..Default::default()
+                },
+            ),
+            (
+                "chunk_size_bytes",
+                RecorderConfig {
+                    chunk_size_bytes: 0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "flush_interval_s",
+                RecorderConfig {
+                    flush_interval_s: f64::NAN,
+                    ..Default::default()
+                },
+            ),
+            (
+                "split_duration_s",
+                RecorderConfig {
+                    split_duration_s: Some(-1.0),
+                    ..Default::default()
+                },
+            ),
+            (
+                "base_name",
+                RecorderConfig {
+                    base_name: "../x".into(),
+                    ..Default::default()
+                },
+            ),
+        ];
+        for (field, c) in cases {
+            match c.validate() {
+                Err(RecorderError::Config { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{field}: {other:?}"),
+            }
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! The recorder behind a bounded queue and one writer thread, so that a subscriber's receive
+//! loop never waits on compression or the disk.
+
+use crate::channel::ChannelSpec;
+use crate::config::RecorderConfig;
+use crate::writer::{ChannelId, Recorder, RecorderStats};
+use crate::RecorderError;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+type Reply<T> = SyncSender<Result<T, RecorderError>>;
+
+enum Cmd {
+    Write {
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        header_len: usize,
+        data: Vec<u8>,
+    },
+    AddChannel(ChannelSpec, Reply<ChannelId>),
+    Flush(Reply<()>),
+}
+
+#[derive(Default)]
+struct Shared {
+    messages: AtomicU64,
+    bytes: AtomicU64,
+    queue_full_drops: AtomicU64,
+    /// Why the writer stopped, if it failed.
+    error: Mutex<Option<String>>,
+    /// Emptied message buffers, reused so steady-state recording does not allocate.
+    pool: Mutex<Vec<Vec<u8>>>,
+}
+
+/// A [`Recorder`] on its own thread. `write` copies the message into a pooled buffer and
+/// enqueues it; when the queue is full the message is dropped and counted, never waited for.
+pub struct RecorderThread {
+    tx: Option<SyncSender<Cmd>>,
+    handle: Option<JoinHandle<Result<Vec<PathBuf>, RecorderError>>>,
+    shared: Arc<Shared>,
+    specs: Vec<ChannelSpec>,
+    dir: PathBuf,
+    pool_limit: usize,
+}
+
+impl RecorderThread {
+    /// Open the first file (errors come back here) and start the writer thread. The queue
+    /// holds at most `queue_capacity` messages: size it by memory (e.g. 16 cubes ≈ 24 MiB).
+    pub fn spawn(
+        dir: &Path,
+        cfg: RecorderConfig,
+        metadata: BTreeMap<String, String>,
+        queue_capacity: usize,
+    ) -> Result<Self, RecorderError> {
+        let interval = cfg.flush_interval();
+        let recorder = Recorder::create(dir, cfg, metadata)?;
+        let capacity = queue_capacity.max(1);
+        let (tx, rx) = mpsc::sync_channel::<Cmd>(capacity);
+        let shared = Arc::new(Shared::default());
+        let pool_limit = capacity + 2;
+        let worker_shared = shared.clone();
+        let handle = std::thread::Builder::new()
+            .name("recorder-writer".into())
+            .spawn(move || writer_loop(recorder, rx, &worker_shared, interval, pool_limit))
+            .map_err(|e| RecorderError::io(dir, e))?;
+        Ok(Self {
+            tx: Some(tx),
+            handle: Some(handle),
+            shared,
+            specs: Vec::new(),
+            dir: dir.to_owned(),
+            pool_limit,
+        })
+    }
+
+    /// Add a channel; waits for the writer thread to define it.
+    pub fn add_channel(&mut self, spec: &ChannelSpec) -> Result<ChannelId, RecorderError> {
+        let (reply, answer) = mpsc::sync_channel(1);
+        self.send_blocking(Cmd::AddChannel(spec.clone(), reply))?;
+        let id = self.await_reply(answer)?;
+        if id.index() == self.specs.len() {
+            self.specs.push(spec.clone());
+        }
+        Ok(id)
+    }
+
+    /// Enqueue a message without waiting: if the queue is full the message is dropped,
+    /// counted in `queue_full_drops`, and `RecorderError::QueueFull` returned.
+    pub fn write(
+        &self,
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        header: &[u8],
+        elements: &[u8],
+    ) -> Result<(), RecorderError> {
+        let cmd = self.prepare(ch, seq, publish_time_ns, log_time_ns, header, elements)?;
+        let tx = self.sender()?;
+        match tx.try_send(cmd) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(cmd)) => {
+                self.shared.queue_full_drops.fetch_add(1, Ordering::Relaxed);
+                self.recycle(cmd);
+                Err(RecorderError::QueueFull {
+                    path: self.dir.clone(),
+                })
+            }
+            Err(TrySendError::Disconnected(_)) => Err(self.stopped()),
+        }
+    }
+
+    /// Enqueue a message, waiting for room: lossless, for offline runs and replay.
+    pub fn write_blocking(
+        &self,
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        header: &[u8],
+        elements: &[u8],
+    ) -> Result<(), RecorderError> {
+        let cmd = self.prepare(ch, seq, publish_time_ns, log_time_ns, header, elements)?;
+        self.send_blocking(cmd)
+    }
+
+    /// Wait until everything queued so far is written and flushed to the file.
+    pub fn flush(&self) -> Result<(), RecorderError> {
+        let (reply, answer) = mpsc::sync_channel(1);
+        self.send_blocking(Cmd::Flush(reply))?;
+        self.await_reply(answer)
+    }
+
+    /// Messages and bytes written by the writer thread, and messages dropped at the queue.
+    pub fn stats(&self) -> RecorderStats {
+        RecorderStats {
+            messages: self.shared.messages.load(Ordering::Relaxed),
+            bytes: self.shared.bytes.load(Ordering::Relaxed),
+            queue_full_drops: self.shared.queue_full_drops.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Write what is queued, close the files, and return them.
+    pub fn finish(mut self) -> Result<Vec<PathBuf>, RecorderError> {
+        self.shutdown()
+    }
+
+    fn shutdown(&mut self) -> Result<Vec<PathBuf>, RecorderError> {
+        self.tx = None; // disconnects the queue: the writer drains it, then finishes
+        match self.handle.take() {
+            Some(h) => h.join().map_err(|_| RecorderError::WriterStopped {
+                path: self.dir.clone(),
+                reason: "writer thread panicked".into(),
+            })?,
+            None => Ok(Vec::new()),
+        }
+    }
+
+    fn prepare(
+        &self,
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        header: &[u8],
+        elements: &[u8],
+    ) -> Result<Cmd, RecorderError> {
+        // Checked here too, so the caller gets the error rather than the writer thread.
+        let spec = self
+            .specs
+            .get(ch.index())
+            .ok_or_else(|| RecorderError::UnknownChannel {
+                path: self.dir.clone(),
+                id: ch.0,
+            })?;
+        spec.check_message(header, elements)
+            .map_err(|reason| RecorderError::BadMessage {
+                path: self.dir.clone(),
+                topic: spec.topic.clone(),
+                reason,
+            })?;
+        let mut data = self
+            .shared
+            .pool
+            .lock()
+            .ok()
+            .and_then(|mut p| p.pop())
+            .unwrap_or_default();
+        data.clear();
+        data.extend_from_slice(header);
+        data.extend_from_slice(elements);
+        Ok(Cmd::Write {
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            header_len: header.len(),
+            data,
+        })
+    }
+
+    fn recycle(&self, cmd: Cmd) {
+        if let Cmd::Write { data, .. } = cmd {
+            give_back(&self.shared, data, self.pool_limit);
+        }
+    }
+
+    fn sender(&self) -> Result<&SyncSender<Cmd>, RecorderError> {
+        self.tx.as_ref().ok_or_else(|| self.stopped())
+    }
+
+    fn send_blocking(&self, cmd: Cmd) -> Result<(), RecorderError> {
+        self.sender()?.send(cmd).map_err(|_| self.stopped())
+    }
+
+    fn await_reply<T>(
+        &self,
+        answer: mpsc::Receiver<Result<T, RecorderError>>,
+    ) -> Result<T, RecorderError> {
+        answer.recv().map_err(|_| self.stopped())?
+    }
+
+    fn stopped(&self) -> RecorderError {
+        let reason = self
+            .shared
+            .error
+            .lock()
+            .ok()
+            .and_then(|e| e.clone())
+            .unwrap_or_else(|| "finished".into());
+        RecorderError::WriterStopped {
+            path: self.dir.clone(),
+            reason,
+        }
+    }
+}
+
+impl Drop for RecorderThread {
+    fn drop(&mut self) {
+        if self.handle.is_some() {
+            if let Err(e) = self.shutdown() {
+                tracing::error!("recorder: {e}");
+            }
+        }
+    }
+}
+
+fn give_back(shared: &Shared, data: Vec<u8>, limit: usize) {
+    if let Ok(mut pool) = shared.pool.lock() {
+        if pool.len() < limit {
+            pool.push(data);
+        }
+    }
+}
+
+fn writer_loop(
+    mut rec: Recorder,
+    rx: mpsc::Receiver<Cmd>,
+    shared: &Shared,
+    interval: Duration,
+    pool_limit: usize,
+) -> Result<Vec<PathBuf>, RecorderError> {
+    // Wake at least this often to flush a chunk that stopped growing.
+    let tick = interval.clamp(Duration::from_millis(5), Duration::from_secs(1));
+    let fail = |e: RecorderError| {
+        tracing::error!("recorder writer stopped: {e}");
+        if let Ok(mut slot) = shared.error.lock() {
+            *slot = Some(e.to_string());
+        }
+        e
+    };
+    loop {
+        match rx.recv_timeout(tick) {
+            Ok(Cmd::Write {
+                ch,
+                seq,
+                publish_time_ns,
+                log_time_ns,
+                header_len,
+                data,
+            }) => {
+                let r = rec.write_joined(ch, seq, publish_time_ns, log_time_ns, &data, header_len);
+                let len = data.len() as u64;
+                give_back(shared, data, pool_limit);
+                match r {
+                    Ok(()) => {
+                        shared.messages.fetch_add(1, Ordering::Relaxed);
+                        shared.bytes.fetch_add(len, Ordering::Relaxed);
+                    }
+                    // Messages were checked before queueing; what fails here is the file.
+                    Err(e) => return Err(fail(e)),
+                }
+            }
+            Ok(Cmd::AddChannel(spec, reply)) => {
+                let _ = reply.send(rec.add_channel(&spec));
+            }
+            Ok(Cmd::Flush(reply)) => {
+                let _ = reply.send(rec.flush());
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                rec.flush_if_due().map_err(fail)?;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    rec.finish().map_err(fail)
+}
