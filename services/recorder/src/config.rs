@@ -32,12 +32,13 @@ pub struct RecorderConfig {
     pub zstd_level: u32,
     /// A chunk is closed once this many uncompressed bytes are in it.
     pub chunk_size_bytes: u64,
-    /// The open chunk is closed and written at least this often, so a SIGKILL loses at most
-    /// about this much. 0 writes every message as its own chunk.
+    /// The open chunk is closed and handed to the OS at least this often, so a SIGKILL loses
+    /// at most about this much (no fsync: a power cut can lose more; `finish` syncs). 0 writes
+    /// every message as its own chunk.
     pub flush_interval_s: f64,
     /// Start a new file before one would grow past this many bytes.
     pub split_size_bytes: Option<u64>,
-    /// Start a new file once its messages span this much receive time.
+    /// Start a new file once its messages span this much receive time (`log_time`).
     pub split_duration_s: Option<f64>,
     /// File stem: `<base_name>.mcap` or `<base_name>_NNN.mcap`.
     pub base_name: String,
