@@ -1,1 +1,144 @@
-fn main() {}
+//! `egoradar`: the one user-facing executable. Runs launch files, hosts every service as a
+//! subcommand (`egoradar service <name>`, each its own process), and the topic tools.
+
+mod launch_cmd;
+mod services;
+mod topics_cmd;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "egoradar", version, about = "Radar-only ego-motion estimation daemon")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Start the processes of a launch file, supervise them, stop them cleanly.
+    Launch {
+        /// Launch file (TOML), e.g. launch/wheelchair-1kmh.toml
+        file: PathBuf,
+        /// Run directory (default recordings/<launch-name>-<UTC time>/)
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// Override a value of the file: `process.key=value`, e.g. capture.speed_kmh=6
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// iceoryx2 domain (prefix) of this run; default one of its own
+        #[arg(long)]
+        domain: Option<String>,
+    },
+    /// Run one service in this process (the launcher starts these).
+    Service {
+        /// capture | recorder
+        name: String,
+        /// The service's configuration section as TOML
+        #[arg(long)]
+        config: PathBuf,
+    },
+    /// Inspect the topics of running pipelines.
+    Topics {
+        #[command(subcommand)]
+        command: TopicsCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum TopicsCommand {
+    /// Every topic of every running pipeline.
+    List {
+        #[arg(long)]
+        domain: Option<String>,
+    },
+    /// Message rate of a topic.
+    Hz {
+        /// `cube` or `egoradar/radar0/cube`
+        topic: String,
+        #[arg(long)]
+        domain: Option<String>,
+        #[arg(long, default_value = "radar0")]
+        sensor: String,
+        /// Messages in the averaging window
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Stop after this many seconds
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// Print messages of a topic.
+    Echo {
+        topic: String,
+        #[arg(long)]
+        domain: Option<String>,
+        #[arg(long, default_value = "radar0")]
+        sensor: String,
+        /// Stop after this many messages
+        #[arg(long)]
+        count: Option<u64>,
+        /// Elements printed per message
+        #[arg(long, default_value_t = 3)]
+        elements: usize,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("egoradar: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Launch {
+            file,
+            run_dir,
+            set,
+            domain,
+        } => launch_cmd::launch(&file, run_dir, &set, domain),
+        Command::Service { name, config } => services::run(&name, &config),
+        Command::Topics { command } => match command {
+            TopicsCommand::List { domain } => topics_cmd::list(domain.as_deref()),
+            TopicsCommand::Hz {
+                topic,
+                domain,
+                sensor,
+                window,
+                duration,
+            } => topics_cmd::watch(
+                &topic,
+                domain.as_deref(),
+                &sensor,
+                topics_cmd::Mode::Hz {
+                    window,
+                    duration: duration.map(Duration::from_secs_f64),
+                },
+            ),
+            TopicsCommand::Echo {
+                topic,
+                domain,
+                sensor,
+                count,
+                elements,
+            } => topics_cmd::watch(
+                &topic,
+                domain.as_deref(),
+                &sensor,
+                topics_cmd::Mode::Echo { count, elements },
+            ),
+        },
+    }
+}

@@ -1,7 +1,5 @@
 //! Planar frames (REP 103/105): SE(2) poses in `odom`/`map`, and TUM trajectory files.
 
-use std::fmt::Write as _;
-
 /// A rigid planar transform / pose: rotation by `yaw` (counter-clockwise), then translation.
 #[derive(Debug, Default, Clone, Copy, PartialEq)]
 pub struct Se2 {
@@ -67,23 +65,27 @@ pub struct TumPose {
     pub yaw: f64,
 }
 
-/// Format poses as a TUM file (a planar pose: rotation about z only).
+/// One TUM line, newline-terminated (a planar pose: rotation about z only).
+pub fn tum_line(p: &TumPose) -> String {
+    let (qz, qw) = ((0.5 * p.yaw).sin(), (0.5 * p.yaw).cos());
+    format!(
+        "{}.{:09} {:.6} {:.6} {:.6} 0 0 {:.9} {:.9}\n",
+        p.stamp_ns / 1_000_000_000,
+        p.stamp_ns % 1_000_000_000,
+        p.x,
+        p.y,
+        p.z,
+        qz,
+        qw
+    )
+}
+
+/// Format poses as a TUM file, with its header comment.
 pub fn format_tum(poses: &[TumPose]) -> String {
-    let mut out = String::with_capacity(poses.len() * 80);
+    let mut out = String::with_capacity(poses.len() * 80 + 40);
     out.push_str("# timestamp tx ty tz qx qy qz qw\n");
     for p in poses {
-        let (qz, qw) = ((0.5 * p.yaw).sin(), (0.5 * p.yaw).cos());
-        let _ = writeln!(
-            out,
-            "{}.{:09} {:.6} {:.6} {:.6} 0 0 {:.9} {:.9}",
-            p.stamp_ns / 1_000_000_000,
-            p.stamp_ns % 1_000_000_000,
-            p.x,
-            p.y,
-            p.z,
-            qz,
-            qw
-        );
+        out.push_str(&tum_line(p));
     }
     out
 }

@@ -1,0 +1,147 @@
+//! capture: renders (or, later, reads) raw ADC cubes and publishes them in place in shared
+//! memory, with the radar configuration (latched) and, in simulation, the ground truth.
+
+use super::take_string;
+use anyhow::{bail, Context, Result};
+use egoradar_capture::{SimulationConfig, Simulator};
+use egoradar_node::{Counters, HealthReporter, Pacing, ProcessContext, TopicPublisher};
+use egoradar_types::frames::{format_tum, tum_line, TumPose};
+use egoradar_types::msg::{FLAG_SATURATED, SAMPLE_FORMAT_COMPLEX, SAMPLE_FORMAT_REAL};
+use egoradar_types::topics::{Cube, GroundTruth, RadarConfigTopic};
+use egoradar_types::{AdcFormat, RadarConfig};
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+/// A preset name, or a path to a radar configuration TOML file.
+pub fn load_radar(spec: &str) -> Result<RadarConfig> {
+    if egoradar_types::config::PRESET_NAMES.contains(&spec) {
+        return Ok(RadarConfig::preset(spec)?);
+    }
+    let text = std::fs::read_to_string(spec).with_context(|| {
+        format!(
+            "radar `{spec}` is neither a preset ({}) nor a readable file",
+            egoradar_types::config::PRESET_NAMES.join(", ")
+        )
+    })?;
+    RadarConfig::from_toml(&text).with_context(|| format!("radar configuration {spec}"))
+}
+
+/// A parsed, validated capture section.
+pub struct Settings {
+    radar: RadarConfig,
+    /// Hold frames to their real time (live) instead of as fast as subscribers allow.
+    realtime: Option<bool>,
+    sim: Simulator,
+}
+
+pub fn parse(mut section: toml::Table) -> Result<Settings> {
+    let source = take_string(&mut section, "source")?.unwrap_or_else(|| "simulator".into());
+    if source != "simulator" {
+        bail!("capture.source `{source}`: only `simulator` is available in this build");
+    }
+    let radar_spec = take_string(&mut section, "radar")?.unwrap_or_else(|| "wheelchair-79g".into());
+    let radar = load_radar(&radar_spec).with_context(|| format!("capture.radar = {radar_spec:?}"))?;
+    let realtime = take_string(&mut section, "pacing")?
+        .map(|p| Pacing::parse(&p).map(|p| p == Pacing::Live))
+        .transpose()
+        .context("capture.pacing")?;
+    let sim_config: SimulationConfig = section.try_into().context("capture simulation settings")?;
+    let sim = Simulator::new(radar.clone(), &sim_config).context("capture simulation settings")?;
+    Ok(Settings { radar, realtime, sim })
+}
+
+pub fn run(settings: Settings) -> Result<()> {
+    let ctx = ProcessContext::from_env("capture")?;
+    let Settings { radar, realtime, sim } = settings;
+    // The pacing reaches every process through the launcher's environment; here it only
+    // decides whether to hold frames to real time.
+    let realtime = realtime.unwrap_or(ctx.pacing == Pacing::Live);
+    let node = ctx.domain.node(&ctx.process)?;
+    let mut cube = TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
+    let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
+    let config_text = radar.to_toml();
+    let mut config = TopicPublisher::<RadarConfigTopic>::new(&node, &ctx.sensor, Pacing::Live, config_text.len())?;
+    let mut health = HealthReporter::new(&node, &ctx)?;
+    let config_id = radar.id();
+    config.publish_with(0, config_text.len(), |h, out| {
+        h.config_id = config_id;
+        out.copy_from_slice(config_text.as_bytes());
+        Ok(())
+    })?;
+    std::fs::create_dir_all(&ctx.run_dir)?;
+    let gt_path = ctx.run_dir.join("groundtruth.tum");
+    let mut gt_file = std::io::BufWriter::new(
+        std::fs::File::create(&gt_path).with_context(|| format!("creating {}", gt_path.display()))?,
+    );
+    gt_file.write_all(format_tum(&[]).as_bytes())?;
+    ctx.mark_ready()?;
+
+    let frames = sim.frame_count();
+    tracing::info!(
+        "simulating {frames} frames of {} ({} samples per frame), {} pacing",
+        radar.name,
+        radar.samples_per_frame(),
+        if realtime { "real-time" } else { "lossless" }
+    );
+    let sample_format = match radar.adc_format {
+        AdcFormat::Complex => SAMPLE_FORMAT_COMPLEX,
+        AdcFormat::Real => SAMPLE_FORMAT_REAL,
+    };
+    let start = Instant::now();
+    let mut saturated_frames = 0u64;
+    for k in 0..frames {
+        if node.wait(Duration::ZERO).is_err() {
+            tracing::info!("stop requested after {k} frames");
+            break;
+        }
+        let stamp = sim.frame_stamp_ns(k);
+        if realtime {
+            let due = Duration::from_nanos(stamp);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        cube.publish_with(stamp, radar.samples_per_frame(), |h, out| {
+            let stats = sim.render_frame(k, out)?;
+            h.config_id = config_id;
+            h.n_samples = radar.adc_samples as u32;
+            h.n_loops = radar.chirp_loops as u32;
+            h.n_tx = radar.n_tx() as u32;
+            h.n_rx = radar.n_rx() as u32;
+            h.sample_format = sample_format;
+            h.saturated_samples = stats.saturated_samples;
+            if stats.saturated_samples > 0 {
+                h.stream.flags |= FLAG_SATURATED;
+                saturated_frames += 1;
+            }
+            Ok(())
+        })?;
+        let gt = sim.ground_truth(k);
+        ground_truth.publish_with(gt.stamp_ns, 1, |_, out| {
+            out[0] = gt;
+            Ok(())
+        })?;
+        let pose = TumPose { stamp_ns: gt.stamp_ns, x: gt.x_m, y: gt.y_m, z: gt.z_m, yaw: gt.yaw_rad };
+        gt_file.write_all(tum_line(&pose).as_bytes())?;
+        config.update_connections();
+        health.tick(
+            &[&cube as &dyn Counters, &ground_truth],
+            &[("frames", k as u64 + 1), ("frames_saturated", saturated_frames)],
+        )?;
+    }
+    gt_file.flush()?;
+    let end = sim.frame_stamp_ns(frames);
+    cube.end_of_stream(end)?;
+    ground_truth.end_of_stream(end)?;
+    health.report(
+        &[&cube as &dyn Counters, &ground_truth],
+        &[("frames", cube.sent().saturating_sub(1)), ("frames_saturated", saturated_frames)],
+    )?;
+    tracing::info!(
+        "published {} frames in {:.1} s ({} deliveries dropped)",
+        cube.sent().saturating_sub(1),
+        start.elapsed().as_secs_f64(),
+        cube.dropped()
+    );
+    Ok(())
+}

@@ -1,0 +1,166 @@
+//! End to end over separate processes: `egoradar launch` starts capture and recorder as their
+//! own processes, they talk through iceoryx2, and the MCAP left behind is checked.
+
+use egoradar_recorder::{count_by_topic, read_recording};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn egoradar() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_egoradar"));
+    c.env("RUST_LOG", "info");
+    // Keep the test's pipelines out of the machine-wide registry of running domains.
+    c.env("EGORADAR_REGISTRY_DIR", std::env::temp_dir().join("egoradar-test-registry"));
+    c
+}
+
+fn launch_file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("launch").join(name)
+}
+
+fn assert_ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "egoradar failed: {}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn logs(run_dir: &Path) -> String {
+    let mut all = String::new();
+    if let Ok(entries) = std::fs::read_dir(run_dir.join("logs")) {
+        for e in entries.flatten() {
+            all += &format!("== {}\n{}\n", e.path().display(), std::fs::read_to_string(e.path()).unwrap_or_default());
+        }
+    }
+    all
+}
+
+#[test]
+fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let out = egoradar()
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .args(["--set", "capture.max_frames=12"])
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let report = read_recording(&run_dir.join("recording.mcap")).unwrap();
+    assert!(report.complete, "closed cleanly: {:?}", report.stopped_at);
+    let counts = count_by_topic(&report.messages);
+    assert_eq!(counts.get("/egoradar/radar0/cube"), Some(&12), "{counts:?}\n{}", logs(&run_dir));
+    assert_eq!(counts.get("/egoradar/radar0/ground_truth"), Some(&12));
+    assert_eq!(counts.get("/egoradar/radar0/config"), Some(&1));
+    assert!(counts.get("/egoradar/radar0/health").copied().unwrap_or(0) >= 2);
+    // Every cube is the full 256 x 32 x 12 complex int16 frame behind a 64-byte header.
+    let cube = report
+        .messages
+        .iter()
+        .find(|m| m.topic == "/egoradar/radar0/cube")
+        .unwrap();
+    assert_eq!(cube.data.len(), 64 + 256 * 32 * 12 * 4);
+    let gt = std::fs::read_to_string(run_dir.join("groundtruth.tum")).unwrap();
+    let poses = egoradar_types::frames::parse_tum(&gt).unwrap();
+    assert_eq!(poses.len(), 12);
+    // 1 km/h for 11 frame periods at 10 Hz.
+    let dx = poses[11].x - poses[0].x;
+    assert!((dx - 11.0 * 0.1 / 3.6).abs() < 1e-3, "moved {dx} m");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap()).unwrap();
+    assert!(summary.to_string().contains("recorder"), "{summary}");
+}
+
+#[test]
+fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chunk() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let mut child = egoradar()
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .args([
+            "--set",
+            "capture.max_frames=50",
+            "--set",
+            "capture.pacing=live",
+            "--set",
+            "recorder.flush_interval_s=0.3",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The recorder writes its pid into its ready file; wait until it has recorded a while.
+    let ready = run_dir.join("run").join("recorder.ready");
+    let start = Instant::now();
+    while !ready.exists() && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(2000));
+    let pid: i32 = std::fs::read_to_string(&ready).unwrap().trim().parse().unwrap();
+    Command::new("kill").args(["-KILL", &pid.to_string()]).status().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_ok(&out);
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap()).unwrap();
+    let text = summary.to_string();
+    assert!(text.contains("\"restarts\":1"), "the recorder was restarted once: {summary:#}");
+
+    let cut = read_recording(&run_dir.join("recording.mcap")).unwrap();
+    assert!(!cut.complete, "the killed recorder's file has no summary");
+    let cut_cubes = count_by_topic(&cut.messages).get("/egoradar/radar0/cube").copied().unwrap_or(0);
+    assert!(cut_cubes >= 5, "the cut file reads up to its last chunk: {cut_cubes} cubes\n{}", logs(&run_dir));
+    let resumed = read_recording(&run_dir.join("recording_001.mcap")).unwrap();
+    assert!(resumed.complete);
+    let resumed_cubes = count_by_topic(&resumed.messages).get("/egoradar/radar0/cube").copied().unwrap_or(0);
+    assert!(resumed_cubes > 0, "the restarted recorder went on recording");
+    assert!(cut_cubes + resumed_cubes <= 50);
+}
+
+#[test]
+fn a_bad_launch_file_is_refused_naming_the_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "[launch]\nname = \"bad\"\n\n[process.capture]\nservice = \"captur\"\n").unwrap();
+    let out = egoradar().arg("launch").arg(&bad).arg("--run-dir").arg(tmp.path().join("r")).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("captur") && err.contains("bad.toml:5:"), "names the file and line 5: {err}");
+
+    std::fs::write(&bad, "[launch]\nname = \"bad\"\nsensor = radar0\n").unwrap();
+    let out = egoradar().arg("launch").arg(&bad).arg("--run-dir").arg(tmp.path().join("r")).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml:3:"), "names the file and line 3: {err}");
+}
+
+#[test]
+fn a_radar_configuration_that_breaks_physics_is_refused_naming_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let preset = egoradar_types::RadarConfig::preset("wheelchair-79g").unwrap();
+    let mut broken = preset.clone();
+    broken.bandwidth_hz = -3.4e9;
+    let path = tmp.path().join("radar.toml");
+    std::fs::write(&path, broken.to_toml()).unwrap();
+    let out = egoradar()
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(tmp.path().join("r"))
+        .arg("--set")
+        .arg(format!("capture.radar={}", path.display()))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bandwidth_hz"), "{err}");
+    assert!(!tmp.path().join("r").join("recording.mcap").exists(), "nothing was started");
+}
