@@ -1,0 +1,1 @@
+//! egoradar DSP: range and Doppler FFT, TDM-MIMO, FFT and Capon beamforming, CFAR, peaks, descriptors

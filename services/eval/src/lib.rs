@@ -1,0 +1,1 @@
+//! egoradar evaluation: ATE, RPE, yaw and drift metrics with evo's definitions, and plots

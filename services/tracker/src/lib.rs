@@ -1,0 +1,1 @@
+//! egoradar tracker: constant-velocity Kalman multi-target tracking with gating, association and track management
