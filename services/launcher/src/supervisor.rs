@@ -446,6 +446,8 @@ pub fn run(
         .clone()
         .unwrap_or_else(domain_registry::registry_dir);
     let _registration = register_domain(launch, &opts, &run_dir, &registry_dir, started_wall)?;
+    // Read before installing: a signal arriving in between must count.
+    let signal_base = SIGNALS.load(Ordering::SeqCst);
     let _signals = if opts.handle_signals {
         Some(SignalGuard::install()?)
     } else {
@@ -484,7 +486,7 @@ pub fn run(
         procs,
         next_start: 0,
         draining: false,
-        signal_base: SIGNALS.load(Ordering::SeqCst),
+        signal_base,
     };
     tracing::info!(
         launch = %launch.name,
