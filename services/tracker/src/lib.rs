@@ -1,1 +1,27 @@
-//! egoradar tracker: constant-velocity Kalman multi-target tracking with gating, association and track management
+//! egoradar tracker: constant-velocity Kalman multi-target tracking in `base_link`, with
+//! per-detection polar-to-Cartesian measurement noise, chi-square gating, nearest-neighbour
+//! (seed 000) or global-nearest-neighbour association, M-of-N confirmation, deletion after
+//! misses, and ghost suppression by Doppler consistency with a static world and by power.
+//!
+//! ```
+//! use egoradar_tracker::{Tracker, TrackerConfig, EgoMotion};
+//! use egoradar_types::msg::Detection;
+//!
+//! let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+//! let d = Detection { range_m: 5.0, x_m: 5.0, radial_velocity_mps: -0.3, ..Default::default() };
+//! let ego = EgoMotion { vx_mps: 0.3, ..Default::default() };
+//! for k in 0..3u64 {
+//!     let tracks = tracker.update(k * 100_000_000, &[d], Some(ego)).unwrap();
+//!     assert_eq!(tracks.len(), if k == 2 { 1 } else { 0 });
+//! }
+//! ```
+
+pub mod assoc;
+pub mod config;
+pub mod kalman;
+pub mod tracker;
+
+pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
+pub use tracker::{
+    doppler_residual, measurement_covariance, EgoMotion, FrameStats, Tracker, TrackerError,
+};
