@@ -132,7 +132,7 @@ fn crossing_run(association: Association) -> (bool, usize) {
             id_b = tb;
             assert!(id_a.is_some() && id_b.is_some() && id_a != id_b);
         }
-        if k > 5 && t < 1.95 || t > 2.05 && k > 5 {
+        if k > 5 && (t - 2.0).abs() > 0.05 {
             if ta.is_some() && tb.is_some() {
                 frames_with_both += 1;
             }
