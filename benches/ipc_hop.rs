@@ -40,7 +40,9 @@ fn stats(mut v: Vec<u64>) -> Stats {
 fn iceoryx2_hop(bytes: usize, iterations: usize) -> Stats {
     let elements = bytes / 4;
     let domain = Domain::new(&format!("egbench{}_{}_", std::process::id(), bytes)).unwrap();
-    let pacing = Pacing::Lossless { deadline: Duration::from_secs(5) };
+    let pacing = Pacing::Lossless {
+        deadline: Duration::from_secs(5),
+    };
     let (ack_tx, ack_rx) = mpsc::channel::<()>();
     let (ready_tx, ready_rx) = mpsc::channel::<()>();
     let d2 = domain.clone();
@@ -53,7 +55,10 @@ fn iceoryx2_hop(bytes: usize, iterations: usize) -> Stats {
         let mut latencies = Vec::with_capacity(iterations);
         while latencies.len() < iterations {
             waitset
-                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_secs(5))
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_secs(5),
+                )
                 .unwrap();
             sub.drain(|h, elems| {
                 let t1 = now_ns();
@@ -82,7 +87,13 @@ fn iceoryx2_hop(bytes: usize, iterations: usize) -> Stats {
         ack_rx.recv().unwrap();
     }
     drop(publisher);
-    stats(receiver.join().unwrap())
+    stats(warm(receiver.join().unwrap()))
+}
+
+/// Drop the first tenth: page faults of fresh shared memory and cold caches, not the hop.
+fn warm(mut latencies: Vec<u64>) -> Vec<u64> {
+    latencies.drain(..latencies.len() / 10);
+    latencies
 }
 
 fn socket_hop(bytes: usize, iterations: usize) -> Stats {
@@ -109,14 +120,21 @@ fn socket_hop(bytes: usize, iterations: usize) -> Stats {
         a.write_all(&message).unwrap();
         a.read_exact(&mut ack).unwrap();
     }
-    stats(receiver.join().unwrap())
+    stats(warm(receiver.join().unwrap()))
 }
 
 fn main() {
     // cargo bench passes --bench; nothing to parse.
-    let sizes = [(4 * 1024, "4 KiB", 2000), (1536 * 1024, "1.5 MiB", 500), (16 * 1024 * 1024, "16 MiB", 100)];
+    let sizes = [
+        (4 * 1024, "4 KiB", 2000),
+        (1536 * 1024, "1.5 MiB", 500),
+        (16 * 1024 * 1024, "16 MiB", 100),
+    ];
     println!("one hop publish -> receive (p50 / p99, microseconds)");
-    println!("{:<9} {:>12} {:>12} {:>14} {:>14} {:>10}", "payload", "iox2 p50", "iox2 p99", "socket p50", "socket p99", "sock/iox2");
+    println!(
+        "{:<9} {:>12} {:>12} {:>14} {:>14} {:>10}",
+        "payload", "iox2 p50", "iox2 p99", "socket p50", "socket p99", "sock/iox2"
+    );
     let mut iox = Vec::new();
     for (bytes, label, n) in sizes {
         let i = iceoryx2_hop(bytes, n);

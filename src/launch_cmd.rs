@@ -15,12 +15,20 @@ impl Hooks for StaleCleanup {
     fn cleanup_stale_resources(&self) {
         let n = self.0.cleanup_dead_nodes();
         if n > 0 {
-            tracing::info!("removed the iceoryx2 resources of {n} dead node(s) in {}", self.0.prefix);
+            tracing::info!(
+                "removed the iceoryx2 resources of {n} dead node(s) in {}",
+                self.0.prefix
+            );
         }
     }
 }
 
-pub fn launch(file: &Path, run_dir: Option<PathBuf>, overrides: &[String], domain: Option<String>) -> Result<()> {
+pub fn launch(
+    file: &Path,
+    run_dir: Option<PathBuf>,
+    overrides: &[String],
+    domain: Option<String>,
+) -> Result<()> {
     let launch = egoradar_launcher::load_launch(file, overrides, KNOWN_SERVICES)?;
     for p in &launch.processes {
         crate::services::validate(&p.service, &p.config)
@@ -43,7 +51,11 @@ pub fn launch(file: &Path, run_dir: Option<PathBuf>, overrides: &[String], domai
     };
     let program = std::env::current_exe().context("locating the egoradar executable")?;
     let hooks = StaleCleanup(Domain::new(&domain)?);
-    tracing::info!("launch {} in {} (domain {domain})", launch.name, run_dir.display());
+    tracing::info!(
+        "launch {} in {} (domain {domain})",
+        launch.name,
+        run_dir.display()
+    );
     let mut options = RunOptions::new(&run_dir, program, domain);
     // The first start of a release build's simulator may take a while on two cores.
     options.ready_timeout = Duration::from_secs(60);
@@ -52,7 +64,11 @@ pub fn launch(file: &Path, run_dir: Option<PathBuf>, overrides: &[String], domai
     match outcome.exit_code() {
         0 => Ok(()),
         code => {
-            eprintln!("egoradar: run {:?}; see {}/logs and run_summary.json", outcome.result, run_dir.display());
+            eprintln!(
+                "egoradar: run {:?}; see {}/logs and run_summary.json",
+                outcome.result,
+                run_dir.display()
+            );
             std::process::exit(code)
         }
     }

@@ -11,7 +11,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "egoradar", version, about = "Radar-only ego-motion estimation daemon")]
+#[command(
+    name = "egoradar",
+    version,
+    about = "Radar-only ego-motion estimation daemon"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

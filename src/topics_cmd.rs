@@ -60,7 +60,11 @@ fn domain_with(domain: Option<&str>, service: &str) -> Result<Domain> {
         1 => Ok(found.remove(0)),
         _ => bail!(
             "{service} exists in several domains ({}); pick one with --domain",
-            found.iter().map(|d| d.prefix.as_str()).collect::<Vec<_>>().join(", ")
+            found
+                .iter()
+                .map(|d| d.prefix.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     }
 }
@@ -68,8 +72,14 @@ fn domain_with(domain: Option<&str>, service: &str) -> Result<Domain> {
 /// What to do with each message of a topic subscribed at run time.
 #[derive(Clone, Copy)]
 pub enum Mode {
-    Echo { count: Option<u64>, elements: usize },
-    Hz { window: usize, duration: Option<Duration> },
+    Echo {
+        count: Option<u64>,
+        elements: usize,
+    },
+    Hz {
+        window: usize,
+        duration: Option<Duration>,
+    },
 }
 
 struct Watch {
@@ -83,7 +93,9 @@ impl TopicVisitor for Watch {
     fn visit<T: Topic>(self) -> Result<()> {
         let node = self.domain.node("topics_tool")?;
         let sub = TopicSubscriber::<T>::open_existing(&node, &self.sensor)?;
-        let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let _guard = waitset
             .attach_notification(sub.listener())
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
@@ -93,9 +105,15 @@ impl TopicVisitor for Watch {
         let mut seen = 0u64;
         loop {
             let run = waitset
-                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(500))
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(500),
+                )
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            if matches!(run, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+            if matches!(
+                run,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
                 break;
             }
             let mut done = false;
@@ -157,7 +175,10 @@ fn print_rate(stamps: &[Instant], missed: u64) {
         println!("no new messages");
         return;
     }
-    let dts: Vec<f64> = stamps.windows(2).map(|w| (w[1] - w[0]).as_secs_f64()).collect();
+    let dts: Vec<f64> = stamps
+        .windows(2)
+        .map(|w| (w[1] - w[0]).as_secs_f64())
+        .collect();
     let mean = dts.iter().sum::<f64>() / dts.len() as f64;
     let var = dts.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / dts.len() as f64;
     let min = dts.iter().cloned().fold(f64::INFINITY, f64::min);
@@ -176,5 +197,13 @@ pub fn watch(spec: &str, domain: Option<&str>, sensor: &str, mode: Mode) -> Resu
     let (sensor, topic) = resolve(spec, sensor)?;
     let service = egoradar_types::topics::service_name(&sensor, &topic);
     let domain = domain_with(domain, &service)?;
-    visit_topic(&topic, Watch { domain, sensor, mode }).context("unknown topic")?
+    visit_topic(
+        &topic,
+        Watch {
+            domain,
+            sensor,
+            mode,
+        },
+    )
+    .context("unknown topic")?
 }

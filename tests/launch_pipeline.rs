@@ -10,12 +10,17 @@ fn egoradar() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_egoradar"));
     c.env("RUST_LOG", "info");
     // Keep the test's pipelines out of the machine-wide registry of running domains.
-    c.env("EGORADAR_REGISTRY_DIR", std::env::temp_dir().join("egoradar-test-registry"));
+    c.env(
+        "EGORADAR_REGISTRY_DIR",
+        std::env::temp_dir().join("egoradar-test-registry"),
+    );
     c
 }
 
 fn launch_file(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("launch").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("launch")
+        .join(name)
 }
 
 fn assert_ok(out: &Output) {
@@ -32,7 +37,11 @@ fn logs(run_dir: &Path) -> String {
     let mut all = String::new();
     if let Ok(entries) = std::fs::read_dir(run_dir.join("logs")) {
         for e in entries.flatten() {
-            all += &format!("== {}\n{}\n", e.path().display(), std::fs::read_to_string(e.path()).unwrap_or_default());
+            all += &format!(
+                "== {}\n{}\n",
+                e.path().display(),
+                std::fs::read_to_string(e.path()).unwrap_or_default()
+            );
         }
     }
     all
@@ -54,7 +63,12 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
     let report = read_recording(&run_dir.join("recording.mcap")).unwrap();
     assert!(report.complete, "closed cleanly: {:?}", report.stopped_at);
     let counts = count_by_topic(&report.messages);
-    assert_eq!(counts.get("/egoradar/radar0/cube"), Some(&12), "{counts:?}\n{}", logs(&run_dir));
+    assert_eq!(
+        counts.get("/egoradar/radar0/cube"),
+        Some(&12),
+        "{counts:?}\n{}",
+        logs(&run_dir)
+    );
     assert_eq!(counts.get("/egoradar/radar0/ground_truth"), Some(&12));
     assert_eq!(counts.get("/egoradar/radar0/config"), Some(&1));
     assert!(counts.get("/egoradar/radar0/health").copied().unwrap_or(0) >= 2);
@@ -72,7 +86,8 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
     let dx = poses[11].x - poses[0].x;
     assert!((dx - 11.0 * 0.1 / 3.6).abs() < 1e-3, "moved {dx} m");
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap())
+            .unwrap();
     assert!(summary.to_string().contains("recorder"), "{summary}");
 }
 
@@ -104,24 +119,48 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(2000));
-    let pid: i32 = std::fs::read_to_string(&ready).unwrap().trim().parse().unwrap();
-    Command::new("kill").args(["-KILL", &pid.to_string()]).status().unwrap();
+    let pid: i32 = std::fs::read_to_string(&ready)
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .unwrap();
     let out = child.wait_with_output().unwrap();
     assert_ok(&out);
 
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap())
+            .unwrap();
     let text = summary.to_string();
-    assert!(text.contains("\"restarts\":1"), "the recorder was restarted once: {summary:#}");
+    assert!(
+        text.contains("\"restarts\":1"),
+        "the recorder was restarted once: {summary:#}"
+    );
 
     let cut = read_recording(&run_dir.join("recording.mcap")).unwrap();
     assert!(!cut.complete, "the killed recorder's file has no summary");
-    let cut_cubes = count_by_topic(&cut.messages).get("/egoradar/radar0/cube").copied().unwrap_or(0);
-    assert!(cut_cubes >= 5, "the cut file reads up to its last chunk: {cut_cubes} cubes\n{}", logs(&run_dir));
+    let cut_cubes = count_by_topic(&cut.messages)
+        .get("/egoradar/radar0/cube")
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        cut_cubes >= 5,
+        "the cut file reads up to its last chunk: {cut_cubes} cubes\n{}",
+        logs(&run_dir)
+    );
     let resumed = read_recording(&run_dir.join("recording_001.mcap")).unwrap();
     assert!(resumed.complete);
-    let resumed_cubes = count_by_topic(&resumed.messages).get("/egoradar/radar0/cube").copied().unwrap_or(0);
-    assert!(resumed_cubes > 0, "the restarted recorder went on recording");
+    let resumed_cubes = count_by_topic(&resumed.messages)
+        .get("/egoradar/radar0/cube")
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        resumed_cubes > 0,
+        "the restarted recorder went on recording"
+    );
     assert!(cut_cubes + resumed_cubes <= 50);
 }
 
@@ -129,17 +168,39 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
 fn a_bad_launch_file_is_refused_naming_the_line() {
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.toml");
-    std::fs::write(&bad, "[launch]\nname = \"bad\"\n\n[process.capture]\nservice = \"captur\"\n").unwrap();
-    let out = egoradar().arg("launch").arg(&bad).arg("--run-dir").arg(tmp.path().join("r")).output().unwrap();
+    std::fs::write(
+        &bad,
+        "[launch]\nname = \"bad\"\n\n[process.capture]\nservice = \"captur\"\n",
+    )
+    .unwrap();
+    let out = egoradar()
+        .arg("launch")
+        .arg(&bad)
+        .arg("--run-dir")
+        .arg(tmp.path().join("r"))
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("captur") && err.contains("bad.toml:5:"), "names the file and line 5: {err}");
+    assert!(
+        err.contains("captur") && err.contains("bad.toml:5:"),
+        "names the file and line 5: {err}"
+    );
 
     std::fs::write(&bad, "[launch]\nname = \"bad\"\nsensor = radar0\n").unwrap();
-    let out = egoradar().arg("launch").arg(&bad).arg("--run-dir").arg(tmp.path().join("r")).output().unwrap();
+    let out = egoradar()
+        .arg("launch")
+        .arg(&bad)
+        .arg("--run-dir")
+        .arg(tmp.path().join("r"))
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.toml:3:"), "names the file and line 3: {err}");
+    assert!(
+        err.contains("bad.toml:3:"),
+        "names the file and line 3: {err}"
+    );
 }
 
 #[test]
@@ -162,5 +223,123 @@ fn a_radar_configuration_that_breaks_physics_is_refused_naming_the_field() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bandwidth_hz"), "{err}");
-    assert!(!tmp.path().join("r").join("recording.mcap").exists(), "nothing was started");
+    assert!(
+        !tmp.path().join("r").join("recording.mcap").exists(),
+        "nothing was started"
+    );
+}
+
+fn wait_for(path: &Path, timeout: Duration) {
+    let start = Instant::now();
+    while !path.exists() && start.elapsed() < timeout {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(path.exists(), "{} did not appear", path.display());
+}
+
+#[test]
+fn sigterm_stops_the_pipeline_cleanly_and_the_recording_is_closed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    let child = egoradar()
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .args(["--set", "capture.pacing=live"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(
+        &run_dir.join("run").join("capture.ready"),
+        Duration::from_secs(60),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(128 + 15),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = read_recording(&run_dir.join("recording.mcap")).unwrap();
+    assert!(
+        report.complete,
+        "the recorder closed its file on the way out"
+    );
+    let cubes = count_by_topic(&report.messages)
+        .get("/egoradar/radar0/cube")
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        (5..360).contains(&cubes),
+        "{cubes} cubes in about 1.5 s of real time"
+    );
+}
+
+#[test]
+fn topic_tools_see_a_running_pipeline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let registry = tmp.path().join("registry");
+    let run_dir = tmp.path().join("run");
+    let mut child = egoradar()
+        .env("EGORADAR_REGISTRY_DIR", &registry)
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .args([
+            "--set",
+            "capture.pacing=live",
+            "--set",
+            "capture.max_frames=60",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(
+        &run_dir.join("run").join("capture.ready"),
+        Duration::from_secs(60),
+    );
+    let tool = |args: &[&str]| {
+        let out = egoradar()
+            .env("EGORADAR_REGISTRY_DIR", &registry)
+            .arg("topics")
+            .args(args)
+            .output()
+            .unwrap();
+        assert_ok(&out);
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let list = tool(&["list"]);
+    assert!(
+        list.contains("egoradar/radar0/cube") && list.contains("egoradar.CubeHeader.v1"),
+        "{list}"
+    );
+    let echo = tool(&["echo", "ground_truth", "--count", "2"]);
+    assert_eq!(
+        echo.matches("--- egoradar/radar0/ground_truth").count(),
+        2,
+        "{echo}"
+    );
+    assert!(echo.contains("GroundTruthPose"), "{echo}");
+    let hz = tool(&["hz", "cube", "--duration", "2"]);
+    let rate: f64 = hz
+        .lines()
+        .filter_map(|l| l.strip_prefix("average rate: "))
+        .filter_map(|r| r.trim_end_matches(" Hz").parse().ok())
+        .last()
+        .unwrap_or_else(|| panic!("no rate in {hz}"));
+    assert!(
+        (rate - 10.0).abs() < 2.0,
+        "the simulated radar runs at 10 Hz, measured {rate}"
+    );
+    let _ = child.kill();
+    let _ = child.wait();
 }

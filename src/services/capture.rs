@@ -40,27 +40,42 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
         bail!("capture.source `{source}`: only `simulator` is available in this build");
     }
     let radar_spec = take_string(&mut section, "radar")?.unwrap_or_else(|| "wheelchair-79g".into());
-    let radar = load_radar(&radar_spec).with_context(|| format!("capture.radar = {radar_spec:?}"))?;
+    let radar =
+        load_radar(&radar_spec).with_context(|| format!("capture.radar = {radar_spec:?}"))?;
     let realtime = take_string(&mut section, "pacing")?
         .map(|p| Pacing::parse(&p).map(|p| p == Pacing::Live))
         .transpose()
         .context("capture.pacing")?;
     let sim_config: SimulationConfig = section.try_into().context("capture simulation settings")?;
     let sim = Simulator::new(radar.clone(), &sim_config).context("capture simulation settings")?;
-    Ok(Settings { radar, realtime, sim })
+    Ok(Settings {
+        radar,
+        realtime,
+        sim,
+    })
 }
 
 pub fn run(settings: Settings) -> Result<()> {
     let ctx = ProcessContext::from_env("capture")?;
-    let Settings { radar, realtime, sim } = settings;
+    let Settings {
+        radar,
+        realtime,
+        sim,
+    } = settings;
     // The pacing reaches every process through the launcher's environment; here it only
     // decides whether to hold frames to real time.
     let realtime = realtime.unwrap_or(ctx.pacing == Pacing::Live);
     let node = ctx.domain.node(&ctx.process)?;
-    let mut cube = TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
+    let mut cube =
+        TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
     let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
     let config_text = radar.to_toml();
-    let mut config = TopicPublisher::<RadarConfigTopic>::new(&node, &ctx.sensor, Pacing::Live, config_text.len())?;
+    let mut config = TopicPublisher::<RadarConfigTopic>::new(
+        &node,
+        &ctx.sensor,
+        Pacing::Live,
+        config_text.len(),
+    )?;
     let mut health = HealthReporter::new(&node, &ctx)?;
     let config_id = radar.id();
     config.publish_with(0, config_text.len(), |h, out| {
@@ -71,7 +86,8 @@ pub fn run(settings: Settings) -> Result<()> {
     std::fs::create_dir_all(&ctx.run_dir)?;
     let gt_path = ctx.run_dir.join("groundtruth.tum");
     let mut gt_file = std::io::BufWriter::new(
-        std::fs::File::create(&gt_path).with_context(|| format!("creating {}", gt_path.display()))?,
+        std::fs::File::create(&gt_path)
+            .with_context(|| format!("creating {}", gt_path.display()))?,
     );
     gt_file.write_all(format_tum(&[]).as_bytes())?;
     ctx.mark_ready()?;
@@ -121,12 +137,21 @@ pub fn run(settings: Settings) -> Result<()> {
             out[0] = gt;
             Ok(())
         })?;
-        let pose = TumPose { stamp_ns: gt.stamp_ns, x: gt.x_m, y: gt.y_m, z: gt.z_m, yaw: gt.yaw_rad };
+        let pose = TumPose {
+            stamp_ns: gt.stamp_ns,
+            x: gt.x_m,
+            y: gt.y_m,
+            z: gt.z_m,
+            yaw: gt.yaw_rad,
+        };
         gt_file.write_all(tum_line(&pose).as_bytes())?;
         config.update_connections();
         health.tick(
             &[&cube as &dyn Counters, &ground_truth],
-            &[("frames", k as u64 + 1), ("frames_saturated", saturated_frames)],
+            &[
+                ("frames", k as u64 + 1),
+                ("frames_saturated", saturated_frames),
+            ],
         )?;
     }
     gt_file.flush()?;
@@ -135,7 +160,10 @@ pub fn run(settings: Settings) -> Result<()> {
     ground_truth.end_of_stream(end)?;
     health.report(
         &[&cube as &dyn Counters, &ground_truth],
-        &[("frames", cube.sent().saturating_sub(1)), ("frames_saturated", saturated_frames)],
+        &[
+            ("frames", cube.sent().saturating_sub(1)),
+            ("frames_saturated", saturated_frames),
+        ],
     )?;
     tracing::info!(
         "published {} frames in {:.1} s ({} deliveries dropped)",

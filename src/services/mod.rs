@@ -18,7 +18,10 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
     match name {
         "capture" => capture::run(capture::parse(table)?),
         "recorder" => recorder::run(recorder::parse(table)?),
-        other => bail!("unknown service `{other}` (known: {})", KNOWN_SERVICES.join(", ")),
+        other => bail!(
+            "unknown service `{other}` (known: {})",
+            KNOWN_SERVICES.join(", ")
+        ),
     }
 }
 
@@ -28,7 +31,10 @@ pub fn validate(name: &str, section: &toml::Table) -> Result<()> {
     match name {
         "capture" => capture::parse(section.clone()).map(drop),
         "recorder" => recorder::parse(section.clone()).map(drop),
-        other => bail!("unknown service `{other}` (known: {})", KNOWN_SERVICES.join(", ")),
+        other => bail!(
+            "unknown service `{other}` (known: {})",
+            KNOWN_SERVICES.join(", ")
+        ),
     }
 }
 

@@ -4,7 +4,9 @@
 use super::take_string;
 use anyhow::{anyhow, bail, Context, Result};
 use egoradar_node::{now_ns, Counters, HealthReporter, Pacing, ProcessContext, TopicSubscriber};
-use egoradar_recorder::{element_bytes, header_bytes, ChannelId, ChannelSpec, RecorderConfig, RecorderThread};
+use egoradar_recorder::{
+    element_bytes, header_bytes, ChannelId, ChannelSpec, RecorderConfig, RecorderThread,
+};
 use egoradar_types::msg::HasStream;
 use egoradar_types::topics::{visit_topic, Delivery, Health, Topic, TopicVisitor, ALL_TOPICS};
 use iceoryx2::port::listener::Listener;
@@ -75,7 +77,9 @@ impl TopicVisitor for Subscribe<'_> {
     type Output = Result<Box<dyn Recorded>>;
     fn visit<T: Topic>(self) -> Self::Output {
         let sub = TopicSubscriber::<T>::new(self.node, &self.ctx.sensor, self.ctx.pacing)?;
-        let channel = self.out.add_channel(&ChannelSpec::for_topic::<T>(&self.ctx.sensor))?;
+        let channel = self
+            .out
+            .add_channel(&ChannelSpec::for_topic::<T>(&self.ctx.sensor))?;
         Ok(Box::new(RecordedTopic { sub, channel }))
     }
 }
@@ -91,23 +95,38 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
     let topics = match section.remove("topics") {
         Some(toml::Value::Array(a)) => a
             .into_iter()
-            .map(|v| v.as_str().map(str::to_string).ok_or_else(|| anyhow!("recorder.topics must list strings")))
+            .map(|v| {
+                v.as_str()
+                    .map(str::to_string)
+                    .ok_or_else(|| anyhow!("recorder.topics must list strings"))
+            })
             .collect::<Result<Vec<_>>>()?,
         Some(_) => bail!("recorder.topics must be an array of topic names"),
         None => ALL_TOPICS.iter().map(|s| s.to_string()).collect(),
     };
     if let Some(bad) = topics.iter().find(|t| !ALL_TOPICS.contains(&t.as_str())) {
-        bail!("recorder.topics: unknown topic `{bad}` (known: {})", ALL_TOPICS.join(", "));
+        bail!(
+            "recorder.topics: unknown topic `{bad}` (known: {})",
+            ALL_TOPICS.join(", ")
+        );
     }
     let output_dir = take_string(&mut section, "output_dir")?.map(Into::into);
     let config: RecorderConfig = section.try_into().context("recorder configuration")?;
     config.validate()?;
-    Ok(Settings { topics, output_dir, config })
+    Ok(Settings {
+        topics,
+        output_dir,
+        config,
+    })
 }
 
 pub fn run(settings: Settings) -> Result<()> {
     let ctx = ProcessContext::from_env("recorder")?;
-    let Settings { topics, output_dir, config } = settings;
+    let Settings {
+        topics,
+        output_dir,
+        config,
+    } = settings;
     let output_dir = output_dir.unwrap_or_else(|| ctx.run_dir.clone());
     let node = ctx.domain.node(&ctx.process)?;
     let metadata = BTreeMap::from([
@@ -119,8 +138,15 @@ pub fn run(settings: Settings) -> Result<()> {
     let mut out = RecorderThread::spawn(&output_dir, config, metadata, 64)?;
     let mut recorded = Vec::new();
     for topic in &topics {
-        let r = visit_topic(topic, Subscribe { node: &node, ctx: &ctx, out: &mut out })
-            .ok_or_else(|| anyhow!("unknown topic `{topic}` (known: {})", ALL_TOPICS.join(", ")))??;
+        let r = visit_topic(
+            topic,
+            Subscribe {
+                node: &node,
+                ctx: &ctx,
+                out: &mut out,
+            },
+        )
+        .ok_or_else(|| anyhow!("unknown topic `{topic}` (known: {})", ALL_TOPICS.join(", ")))??;
         recorded.push(r);
     }
     let mut health = HealthReporter::new(&node, &ctx)?;
@@ -133,25 +159,46 @@ pub fn run(settings: Settings) -> Result<()> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow!("cannot attach to waitset: {e:?}"))?;
     ctx.mark_ready()?;
-    tracing::info!("recording {} to {}", topics.join(", "), output_dir.display());
+    tracing::info!(
+        "recording {} to {}",
+        topics.join(", "),
+        output_dir.display()
+    );
 
     let lossless = matches!(ctx.pacing, Pacing::Lossless { .. });
     let awaited = recorded.iter().filter(|r| r.awaits_end()).count();
     loop {
         let run = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_secs(1))
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_secs(1),
+            )
             .map_err(|e| anyhow!("waitset: {e:?}"))?;
         for r in &recorded {
             r.drain_into(&out, lossless)?;
         }
         let stats = out.stats();
         let sources: Vec<&dyn Counters> = recorded.iter().map(|r| r.counters()).collect();
-        health.tick(&sources, &[("mcap.messages", stats.messages), ("mcap.queue_full", stats.queue_full_drops)])?;
-        if matches!(run, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+        health.tick(
+            &sources,
+            &[
+                ("mcap.messages", stats.messages),
+                ("mcap.queue_full", stats.queue_full_drops),
+            ],
+        )?;
+        if matches!(
+            run,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
             tracing::info!("stop requested: closing the recording");
             break;
         }
-        if awaited > 0 && recorded.iter().filter(|r| r.awaits_end()).all(|r| r.finished()) {
+        if awaited > 0
+            && recorded
+                .iter()
+                .filter(|r| r.awaits_end())
+                .all(|r| r.finished())
+        {
             tracing::info!("every recorded stream ended");
             break;
         }
@@ -162,7 +209,11 @@ pub fn run(settings: Settings) -> Result<()> {
         "wrote {} messages ({} bytes) to {}",
         stats.messages,
         stats.bytes,
-        files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", ")
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     Ok(())
 }

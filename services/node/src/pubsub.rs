@@ -183,7 +183,8 @@ impl<T: Topic> TopicPublisher<T> {
     }
 
     /// Loan `count` elements, let `fill` write the header and the elements in place, send.
-    /// The kit sets the header's `seq`, `stamp_ns` and `count`; `fill` may add flags.
+    /// The kit sets the header's `seq` and `count`, and `stamp_ns` before `fill` runs (which may
+    /// refine it); `fill` writes everything else, flags included.
     pub fn publish_with(
         &mut self,
         stamp_ns: u64,
@@ -195,10 +196,10 @@ impl<T: Topic> TopicPublisher<T> {
             self.service
         )))?;
         let mut header = T::Header::default();
+        header.stream_mut().stamp_ns = stamp_ns;
         fill(&mut header, sample.payload_mut())?;
         let stream = header.stream_mut();
         stream.seq = self.seq;
-        stream.stamp_ns = stamp_ns;
         stream.count = count as u32;
         *sample.user_header_mut() = header;
         self.send(sample)
@@ -282,6 +283,23 @@ pub struct TopicSubscriber<T: Topic> {
 impl<T: Topic> TopicSubscriber<T> {
     pub fn new(node: &Node<ipc::Service>, sensor: &str, pacing: Pacing) -> Result<Self> {
         let service = open_service::<T>(node, sensor, pacing)?;
+        Self::with_service(node, sensor, service)
+    }
+
+    /// Join a topic that already exists, whatever its pacing (the topic tools).
+    pub fn open_existing(node: &Node<ipc::Service>, sensor: &str) -> Result<Self> {
+        let name = service_name(sensor, T::NAME);
+        let service_name = ServiceName::new(&name).map_err(err(format!("service name {name}")))?;
+        let service = node
+            .service_builder(&service_name)
+            .publish_subscribe::<[T::Element]>()
+            .user_header::<T::Header>()
+            .open()
+            .map_err(err(format!("cannot open topic {name}")))?;
+        Self::with_service(node, sensor, service)
+    }
+
+    fn with_service(node: &Node<ipc::Service>, sensor: &str, service: Service<T>) -> Result<Self> {
         let name = service_name(sensor, T::NAME);
         let mut builder = service.subscriber_builder().buffer_size(SUBSCRIBER_BUFFER);
         if T::DELIVERY == Delivery::Latched {
