@@ -1,1 +1,19 @@
-//! egoradar matcher: ICP and ROI-correlation grid-search odometry, SE(2) integration
+//! egoradar matcher: frame-to-frame odometry from radar point sets.
+//!
+//! - [`icp`]: point-to-point ICP as seed 000 steps 1–7 (k-d tree, SVD with the reflection case,
+//!   maximum correspondence distance, trimming and Huber/Cauchy weighting, known
+//!   correspondences from track ids, covariance, degeneracy checks);
+//! - [`odometry`]: the platform step as the inverse of the static points' motion, SE(2)
+//!   integration with covariance, constant-velocity fallback for invalid steps;
+//! - [`icp_odometry`]: the per-frame driver the matcher process wires to its topics.
+//!
+//! The ROI-correlation grid search of seed 001 will sit beside ICP as `grid_search.rs` and
+//! feed the same [`odometry::Odometry`] integrator.
+
+pub mod icp;
+pub mod icp_odometry;
+pub mod odometry;
+
+pub use icp::{IcpConfig, IcpResult, IcpStatus, NeighbourSearch, Point, RobustKernel};
+pub use icp_odometry::{Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError};
+pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
