@@ -1,1 +1,50 @@
-//! egoradar optimiser: loop detection and the SE(2) pose graph with g2o import and export
+//! egoradar optimiser: loop detection and the SE(2) pose graph with g2o import and export.
+//!
+//! - [`graph`]: the pose graph, the `EdgeSE2` error and its analytic Jacobians.
+//! - [`solver`]: Gauss–Newton and Levenberg–Marquardt on the sparse normal equations (faer's
+//!   sparse Cholesky, the symbolic factorisation reused across iterations), robust kernels.
+//! - [`g2o`]: reading and writing g2o files, and [`optimize_g2o`] for the CLI.
+//! - [`loops`]: incremental loop detection from descriptors (seed 001 §2.4).
+//! - [`optimiser`]: [`Optimiser`], the state the optimiser process drives.
+//! - [`synth`]: synthetic Manhattan-world graphs for tests and benchmarks.
+
+pub mod g2o;
+pub mod graph;
+pub mod loops;
+pub mod optimiser;
+pub mod solver;
+pub mod synth;
+
+use std::path::PathBuf;
+
+pub use g2o::{format_g2o, optimize_g2o, parse_g2o, read_g2o, write_g2o, G2oError, Report};
+pub use graph::{Edge, Mat3, PoseGraph, Vertex, SEED001_INFORMATION};
+pub use loops::{LoopCandidate, LoopDetector, LoopDetectorConfig};
+pub use optimiser::{Optimiser, OptimiserConfig};
+pub use solver::{optimise, Algorithm, RobustKernel, SolveReport, SolverOptions};
+
+/// Everything that can go wrong in this crate. Bad input is an error, never a panic.
+#[derive(Debug, thiserror::Error)]
+pub enum OptimiserError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    G2oFile { path: PathBuf, source: G2oError },
+    #[error(transparent)]
+    G2o(#[from] G2oError),
+    #[error("pose graph: {0}")]
+    Graph(String),
+    #[error("solver: {0}")]
+    Solver(String),
+    #[error("descriptor: {0}")]
+    Descriptor(String),
+    #[error("configuration: {0}")]
+    Config(String),
+    #[error("odometry: {0}")]
+    Odometry(String),
+    #[error("loop closure: {0}")]
+    Loop(String),
+}
