@@ -341,6 +341,37 @@ impl Simulator {
 
     /// Render frame `k` into `out` (`samples_per_frame()` samples, `[chirp][rx][sample]`).
     pub fn render_frame(&self, k: usize, out: &mut [ComplexI16]) -> Result<FrameStats, SimError> {
+        self.check_request(k, out.len())?;
+        Ok(self.model.render(
+            &self.scene,
+            self.trajectory.as_ref(),
+            k,
+            &self.options,
+            false,
+            out,
+        ))
+    }
+
+    /// The same frame by direct evaluation (f64 sin/cos of every sample's phase, no
+    /// recurrence): slow, for validating [`Simulator::render_frame`] and as its speed
+    /// baseline. Agrees with it to within a count or two (f32 rounding of the fast sums).
+    pub fn render_frame_reference(
+        &self,
+        k: usize,
+        out: &mut [ComplexI16],
+    ) -> Result<FrameStats, SimError> {
+        self.check_request(k, out.len())?;
+        Ok(self.model.render(
+            &self.scene,
+            self.trajectory.as_ref(),
+            k,
+            &self.options,
+            true,
+            out,
+        ))
+    }
+
+    fn check_request(&self, k: usize, len: usize) -> Result<(), SimError> {
         if k >= self.frame_count {
             return Err(SimError::FrameOutOfRange {
                 frame: k,
@@ -348,15 +379,10 @@ impl Simulator {
             });
         }
         let expected = self.radar.samples_per_frame();
-        if out.len() != expected {
-            return Err(SimError::BufferSize {
-                expected,
-                got: out.len(),
-            });
+        if len != expected {
+            return Err(SimError::BufferSize { expected, got: len });
         }
-        Ok(self
-            .model
-            .render(&self.scene, self.trajectory.as_ref(), k, &self.options, out))
+        Ok(())
     }
 
     /// Thermal noise standard deviation per ADC rail, counts (0 when noise is off).

@@ -11,7 +11,7 @@ const TABLE_LEN: usize = 1 << TABLE_BITS;
 /// Table of `exp(j 2π k / 1024)`.
 #[derive(Debug, Clone)]
 pub struct CisTable {
-    table: Box<[[f64; 2]]>,
+    table: Box<[[f64; 2]; TABLE_LEN]>,
 }
 
 impl Default for CisTable {
@@ -22,25 +22,27 @@ impl Default for CisTable {
 
 impl CisTable {
     pub fn new() -> Self {
-        let table = (0..TABLE_LEN)
-            .map(|k| {
-                let a = std::f64::consts::TAU * k as f64 / TABLE_LEN as f64;
-                let (s, c) = a.sin_cos();
-                [c, s]
-            })
-            .collect();
+        let mut table = Box::new([[0.0; 2]; TABLE_LEN]);
+        for (k, entry) in table.iter_mut().enumerate() {
+            let (s, c) = (std::f64::consts::TAU * k as f64 / TABLE_LEN as f64).sin_cos();
+            *entry = [c, s];
+        }
         Self { table }
     }
 
     /// `(cos 2πx, sin 2πx)`.
     #[inline]
     pub fn cis_cycles(&self, x: f64) -> (f64, f64) {
-        let f = x - x.floor();
+        // Fractional cycle in [0, 1) without libm's floor (not inlined on baseline x86-64):
+        // truncation is exact for the |x| < 2^52 cycles that geometry produces.
+        let t = x as i64 as f64;
+        let f = if x < t { x - t + 1.0 } else { x - t };
         let scaled = f * TABLE_LEN as f64;
         // `f` may round up to exactly 1.0 for tiny negative x: the mask wraps that to 0.
-        let i = scaled as usize;
+        // (i32: one instruction, and `scaled` is in [0, 1024].)
+        let i = scaled as i32;
         let rem = (scaled - i as f64) * (std::f64::consts::TAU / TABLE_LEN as f64);
-        let [c0, s0] = self.table[i & (TABLE_LEN - 1)];
+        let [c0, s0] = self.table[(i as usize) & (TABLE_LEN - 1)];
         let r2 = rem * rem;
         // |rem| < 6.2e-3: the first omitted terms are below 1e-16.
         let c1 = 1.0 - r2 * (0.5 - r2 * (1.0 / 24.0 - r2 / 720.0));

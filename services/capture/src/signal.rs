@@ -83,13 +83,12 @@ use crate::SimError;
 /// Load impedance of the receiver chain, Ohm.
 pub const LOAD_OHM: f64 = 50.0;
 
-/// Paths weaker than this fraction of the per-rail noise (or of one LSB without noise) are
-/// not rendered: -80 dB per sample stays below -20 dB even after coherent integration
-/// over a whole IWR1443 cube.
-const CULL_RELATIVE: f64 = 1e-4;
+/// Paths are not rendered when even a matched filter over the whole cube would see them
+/// below this SNR (power ratio): -10 dB.
+const CULL_CUBE_SNR: f64 = 0.1;
 
-/// Lanes of the per-sample phasor recurrence (paths rendered side by side).
-const LANES: usize = 16;
+/// Paths rendered side by side by the per-sample phasor recurrence (two vectors of `W`).
+const LANES: usize = 3 * W;
 /// Samples between renormalisations of the f32 recurrence.
 const RENORM_EVERY: usize = 64;
 
@@ -220,6 +219,12 @@ pub(crate) struct SignalModel {
     adc_max: f32,
     max_path_length: f64,
     cull_counts: f64,
+    /// Constant step between consecutive RX elements, if the RX row is uniform.
+    rx_step: Option<[f64; 2]>,
+    /// Beat phase per sample per metre of path, S / (c fs), cycles.
+    beat_cycles_per_metre: f64,
+    /// Carrier phase per sample per metre of path change over the window, f0 / (c N), cycles.
+    doppler_cycles_per_metre: f64,
     cis: CisTable,
 }
 
@@ -233,6 +238,36 @@ fn pattern_exponent(field: &'static str, beamwidth_deg: f64) -> Result<f64, SimE
     }
     let half = (0.5 * beamwidth_deg).to_radians();
     Ok(0.5f64.ln() / half.cos().ln())
+}
+
+/// `exp(j 2π x)` for the tiny per-RX beat-frequency step (|x| ~ 1e-4 cycles): the series
+/// to the fifth order is exact to rounding there; larger arguments go through the table.
+#[inline]
+fn small_cis(x: f64, cis: &CisTable) -> (f64, f64) {
+    let a = std::f64::consts::TAU * x;
+    if a.abs() < 1e-2 {
+        let a2 = a * a;
+        (
+            1.0 - a2 * (0.5 - a2 / 24.0),
+            a * (1.0 - a2 * (1.0 / 6.0 - a2 / 120.0)),
+        )
+    } else {
+        cis.cis_cycles(x)
+    }
+}
+
+/// The constant step of a row of antennas, if every element is the previous one plus it.
+fn uniform_step(elements: &[egoradar_types::config::AntennaPosition]) -> Option<[f64; 2]> {
+    let first = elements.first()?;
+    let step = elements
+        .get(1)
+        .map(|e| [e.y_m - first.y_m, e.z_m - first.z_m])
+        .unwrap_or([0.0, 0.0]);
+    let uniform = elements.iter().enumerate().all(|(r, e)| {
+        (e.y_m - first.y_m - r as f64 * step[0]).abs() < 1e-12
+            && (e.z_m - first.z_m - r as f64 * step[1]).abs() < 1e-12
+    });
+    uniform.then_some(step)
 }
 
 /// Split a 64-bit value into a well-mixed stream (SplitMix64).
@@ -259,89 +294,138 @@ fn frame_key(seed: u64, k: u64) -> [u8; 32] {
 /// Scratch buffers of one rendering thread, reused across chirps.
 struct Scratch {
     geometry: Vec<ChirpPath>,
+    /// Lanes per receiver (the path count rounded up to whole blocks); the lane arrays hold
+    /// `n_rx` such rows.
+    lanes: usize,
     zr: Vec<f32>,
     zi: Vec<f32>,
     wr: Vec<f32>,
     wi: Vec<f32>,
     inv_a2: Vec<f32>,
-    acc_re: Vec<[f32; LANES]>,
-    acc_im: Vec<[f32; LANES]>,
+    acc_re: Vec<V>,
+    acc_im: Vec<V>,
 }
 
 impl Scratch {
-    fn new(paths: usize, n_samples: usize) -> Self {
+    fn new(paths: usize, n_rx: usize, n_samples: usize) -> Self {
         let lanes = paths.div_ceil(LANES).max(1) * LANES;
+        // Padding lanes stay silent: zero amplitude, unit rotation.
         Self {
             geometry: Vec::with_capacity(paths),
-            zr: vec![0.0; lanes],
-            zi: vec![0.0; lanes],
-            wr: vec![0.0; lanes],
-            wi: vec![0.0; lanes],
-            inv_a2: vec![0.0; lanes],
-            acc_re: vec![[0.0; LANES]; n_samples],
-            acc_im: vec![[0.0; LANES]; n_samples],
+            lanes,
+            zr: vec![0.0; lanes * n_rx],
+            zi: vec![0.0; lanes * n_rx],
+            wr: vec![1.0; lanes * n_rx],
+            wi: vec![0.0; lanes * n_rx],
+            inv_a2: vec![0.0; lanes * n_rx],
+            acc_re: vec![[0.0; W]; n_samples],
+            acc_im: vec![[0.0; W]; n_samples],
         }
     }
 }
 
-/// Sum of the recurrences `z_p(n) = z_p(0) w_p^n` over all lanes, per lane (reduced by the
-/// caller): one complex multiply per sample per path, with the magnitude pulled back every
-/// `RENORM_EVERY` samples so f32 rounding cannot grow.
+/// One accumulator vector: eight f32 lanes (one AVX register, two SSE registers).
+const W: usize = 8;
+type V = [f32; W];
+
 #[inline(always)]
-fn recurrence_body(s: &mut Scratch) {
+fn vadd(a: V, b: V) -> V {
+    std::array::from_fn(|j| a[j] + b[j])
+}
+#[inline(always)]
+fn vmul(a: V, b: V) -> V {
+    std::array::from_fn(|j| a[j] * b[j])
+}
+#[inline(always)]
+fn vsub(a: V, b: V) -> V {
+    std::array::from_fn(|j| a[j] - b[j])
+}
+#[inline(always)]
+fn cmul(ar: V, ai: V, br: V, bi: V) -> (V, V) {
+    (
+        vsub(vmul(ar, br), vmul(ai, bi)),
+        vadd(vmul(ar, bi), vmul(ai, br)),
+    )
+}
+#[inline(always)]
+fn load(s: &[f32], at: usize) -> V {
+    s[at..at + W].try_into().unwrap_or([0.0; W])
+}
+/// One Newton step towards |z|² = A² (the factor is 1 ± O(1e-6)).
+#[inline(always)]
+fn renormalise(zr: V, zi: V, inv_a2: V) -> (V, V) {
+    let f: V = std::array::from_fn(|j| 1.5 - 0.5 * (zr[j] * zr[j] + zi[j] * zi[j]) * inv_a2[j]);
+    (vmul(zr, f), vmul(zi, f))
+}
+
+/// Sum of the recurrences `z_p(n) = z_p(0) w_p^n` over all paths, lane-wise into
+/// `s.acc_*` (reduced by the caller): one complex multiply per sample per path, two
+/// vectors of paths in flight to hide the multiply latency, the magnitude pulled back every
+/// `RENORM_EVERY` samples so f32 rounding cannot grow. The state stays in registers as
+/// plain values; the fixed order of the sums makes the bytes independent of the SIMD width.
+#[inline(always)]
+fn recurrence_body(s: &mut Scratch, rx: usize) {
     for a in s.acc_re.iter_mut().chain(s.acc_im.iter_mut()) {
-        *a = [0.0; LANES];
+        *a = [0.0; W];
     }
-    let blocks = s.zr.len() / LANES;
-    for b in 0..blocks {
-        let lane = b * LANES..(b + 1) * LANES;
-        let mut zr: [f32; LANES] = s.zr[lane.clone()].try_into().unwrap_or([0.0; LANES]);
-        let mut zi: [f32; LANES] = s.zi[lane.clone()].try_into().unwrap_or([0.0; LANES]);
-        let wr: [f32; LANES] = s.wr[lane.clone()].try_into().unwrap_or([0.0; LANES]);
-        let wi: [f32; LANES] = s.wi[lane.clone()].try_into().unwrap_or([0.0; LANES]);
-        let inv: [f32; LANES] = s.inv_a2[lane].try_into().unwrap_or([0.0; LANES]);
+    let used = s.geometry.len().div_ceil(LANES) * LANES;
+    for base in (rx * s.lanes..rx * s.lanes + used).step_by(LANES) {
+        let (mut r0, mut r1, mut r2) = (
+            load(&s.zr, base),
+            load(&s.zr, base + W),
+            load(&s.zr, base + 2 * W),
+        );
+        let (mut i0, mut i1, mut i2) = (
+            load(&s.zi, base),
+            load(&s.zi, base + W),
+            load(&s.zi, base + 2 * W),
+        );
+        let (wr0, wr1, wr2) = (
+            load(&s.wr, base),
+            load(&s.wr, base + W),
+            load(&s.wr, base + 2 * W),
+        );
+        let (wi0, wi1, wi2) = (
+            load(&s.wi, base),
+            load(&s.wi, base + W),
+            load(&s.wi, base + 2 * W),
+        );
         for (acc_re, acc_im) in s
             .acc_re
             .chunks_mut(RENORM_EVERY)
             .zip(s.acc_im.chunks_mut(RENORM_EVERY))
         {
             for (ar, ai) in acc_re.iter_mut().zip(acc_im.iter_mut()) {
-                for j in 0..LANES {
-                    ar[j] += zr[j];
-                    ai[j] += zi[j];
-                    let r = zr[j] * wr[j] - zi[j] * wi[j];
-                    let i = zr[j] * wi[j] + zi[j] * wr[j];
-                    zr[j] = r;
-                    zi[j] = i;
-                }
+                *ar = vadd(*ar, vadd(vadd(r0, r1), r2));
+                *ai = vadd(*ai, vadd(vadd(i0, i1), i2));
+                (r0, i0) = cmul(r0, i0, wr0, wi0);
+                (r1, i1) = cmul(r1, i1, wr1, wi1);
+                (r2, i2) = cmul(r2, i2, wr2, wi2);
             }
-            for j in 0..LANES {
-                // One Newton step towards |z|² = A²: the factor is 1 ± O(1e-6).
-                let f = 1.5 - 0.5 * (zr[j] * zr[j] + zi[j] * zi[j]) * inv[j];
-                zr[j] *= f;
-                zi[j] *= f;
-            }
+            (r0, i0) = renormalise(r0, i0, load(&s.inv_a2, base));
+            (r1, i1) = renormalise(r1, i1, load(&s.inv_a2, base + W));
+            (r2, i2) = renormalise(r2, i2, load(&s.inv_a2, base + 2 * W));
         }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn recurrence_avx2(s: &mut Scratch) {
+fn recurrence_avx2(s: &mut Scratch, rx: usize) {
     // Same IEEE operations in the same order, only wider: the bytes do not depend on the path.
-    recurrence_body(s)
+    recurrence_body(s, rx)
 }
 
-fn recurrence(s: &mut Scratch) {
+fn recurrence(s: &mut Scratch, rx: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2, checked just above.
-            unsafe { recurrence_avx2(s) };
+            unsafe { recurrence_avx2(s, rx) };
             return;
         }
     }
-    recurrence_body(s)
+    recurrence_body(s, rx)
 }
 
 impl SignalModel {
@@ -390,7 +474,11 @@ impl SignalModel {
         // E|n|² = kTB·NF·R over both rails; each rail (and a real ADC's only rail, whose band
         // is fs/2) carries half.
         let noise_rail = (radar.thermal_noise_power_w() * LOAD_OHM / 2.0).sqrt() * volts_to_counts;
-        let cull_counts = CULL_RELATIVE * noise_rail.max(1.0);
+        // Whole-cube coherent SNR of amplitude A: M A² / (2 σ_rail²), M samples; without
+        // thermal noise the quantisation noise (1/12 LSB² per rail) is the reference.
+        let reference_rail = noise_rail.max(12f64.sqrt().recip());
+        let cull_counts =
+            reference_rail * (2.0 * CULL_CUBE_SNR / radar.samples_per_frame() as f64).sqrt();
         let mount = Se2::new(radar.mount.x_m, radar.mount.y_m, radar.mount.yaw_rad);
         Ok(Self {
             f0: radar.start_frequency_hz,
@@ -416,6 +504,11 @@ impl SignalModel {
             adc_max: (full_scale_counts - 1.0) as f32,
             max_path_length: 2.0 * radar.max_unambiguous_range_m(),
             cull_counts,
+            rx_step: uniform_step(&radar.rx),
+            beat_cycles_per_metre: radar.slope_hz_per_s()
+                / (SPEED_OF_LIGHT * radar.adc_sample_rate_hz),
+            doppler_cycles_per_metre: radar.start_frequency_hz
+                / (SPEED_OF_LIGHT * radar.adc_samples as f64),
             cis: CisTable::new(),
         })
     }
@@ -509,6 +602,7 @@ impl SignalModel {
         trajectory: &dyn Trajectory,
         k: usize,
         options: &RenderOptions,
+        reference: bool,
         out: &mut [ComplexI16],
     ) -> FrameStats {
         let paths = self.frame_paths(scene, trajectory, k, options.ghosts);
@@ -518,9 +612,19 @@ impl SignalModel {
             .par_chunks_mut(chirp_len)
             .enumerate()
             .map_init(
-                || Scratch::new(paths.len(), self.n_samples),
+                || Scratch::new(paths.len(), self.n_rx, self.n_samples),
                 |scratch, (c, chunk)| {
-                    self.render_chirp(trajectory, &paths, k, c, key, options.noise, scratch, chunk)
+                    self.render_chirp(
+                        trajectory,
+                        &paths,
+                        k,
+                        c,
+                        key,
+                        options.noise,
+                        reference,
+                        scratch,
+                        chunk,
+                    )
                 },
             )
             .sum();
@@ -539,6 +643,7 @@ impl SignalModel {
         c: usize,
         key: [u8; 32],
         noise: bool,
+        reference: bool,
         s: &mut Scratch,
         out: &mut [ComplexI16],
     ) -> u64 {
@@ -555,10 +660,11 @@ impl SignalModel {
             0.0
         };
         let to_radar = |v: [f64; 3], norm: f64| {
+            let inv = 1.0 / norm;
             [
-                (cy * v[0] + sy * v[1]) / norm,
-                (-sy * v[0] + cy * v[1]) / norm,
-                v[2] / norm,
+                (cy * v[0] + sy * v[1]) * inv,
+                (-sy * v[0] + cy * v[1]) * inv,
+                v[2] * inv,
             ]
         };
         s.geometry.clear();
@@ -596,44 +702,19 @@ impl SignalModel {
         } else {
             1.0
         };
-        let inv_c = 1.0 / SPEED_OF_LIGHT;
-        let doppler_per_sample = self.f0 * inv_c / self.n_samples as f64;
-        let beat_per_sample = self.slope * inv_c / self.fs;
         let mut saturated = 0u64;
+        if !reference {
+            self.prepare_phasors(s);
+        }
         for (rx, samples) in out.chunks_exact_mut(self.n_samples).enumerate() {
-            let e = self.rx[rx];
-            for (j, g) in s.geometry.iter().enumerate() {
-                let length = g.length_tx - (g.arr_y * e[0] + g.arr_z * e[1]);
-                let tau = length * inv_c;
-                let cycles0 = self.f0 * tau - 0.5 * self.slope * tau * tau;
-                let d_cycles = length * beat_per_sample + g.d_length * doppler_per_sample;
-                let (c0, s0) = self.cis.cis_cycles(cycles0);
-                let (cw, sw) = self.cis.cis_cycles(d_cycles);
-                let a = g.amplitude;
-                s.zr[j] = (a * c0) as f32;
-                s.zi[j] = (a * s0) as f32;
-                s.wr[j] = cw as f32;
-                s.wi[j] = sw as f32;
-                s.inv_a2[j] = if a != 0.0 {
-                    (1.0 / (a * a)) as f32
-                } else {
-                    0.0
-                };
-            }
-            // Padding lanes stay silent.
-            for j in s.geometry.len()..s.zr.len() {
-                s.zr[j] = 0.0;
-                s.zi[j] = 0.0;
-                s.wr[j] = 1.0;
-                s.wi[j] = 0.0;
-                s.inv_a2[j] = 0.0;
-            }
-            if !s.geometry.is_empty() {
-                recurrence(s);
-            } else {
+            if reference {
+                self.reference_sum(rx, s);
+            } else if s.geometry.is_empty() {
                 for a in s.acc_re.iter_mut().chain(s.acc_im.iter_mut()) {
-                    *a = [0.0; LANES];
+                    *a = [0.0; W];
                 }
+            } else {
+                recurrence(s, rx);
             }
             for (n, out) in samples.iter_mut().enumerate() {
                 // Fixed summation order over lanes: the bytes do not depend on scheduling.
@@ -656,6 +737,89 @@ impl SignalModel {
             }
         }
         saturated
+    }
+
+    /// Delay (s), start phase (cycles) and phase step per sample (cycles) of path `g` at
+    /// receiver `rx`.
+    #[inline]
+    fn phasor(&self, g: &ChirpPath, rx: usize) -> (f64, f64, f64) {
+        let e = self.rx[rx];
+        let length = g.length_tx - (g.arr_y * e[0] + g.arr_z * e[1]);
+        let tau = length * (1.0 / SPEED_OF_LIGHT);
+        let cycles0 = tau * (self.f0 - 0.5 * self.slope * tau);
+        let d_cycles =
+            length * self.beat_cycles_per_metre + g.d_length * self.doppler_cycles_per_metre;
+        (tau, cycles0, d_cycles)
+    }
+
+    /// Start phasors and per-sample rotations of every path at every receiver, into the
+    /// lane rows of `s`. For a uniform RX row (both presets) the receivers follow from rx 0
+    /// by a geometric progression (the per-RX delay step is constant; the neglected
+    /// `S Δτ² / 2` term is below 1e-8 cycles), otherwise each is computed directly.
+    fn prepare_phasors(&self, s: &mut Scratch) {
+        let lanes = s.lanes;
+        for (j, g) in s.geometry.iter().enumerate() {
+            let a = g.amplitude;
+            let inv_a2 = if a != 0.0 {
+                (1.0 / (a * a)) as f32
+            } else {
+                0.0
+            };
+            let mut put = |rx: usize, z: (f64, f64), w: (f64, f64)| {
+                let i = rx * lanes + j;
+                s.zr[i] = (a * z.0) as f32;
+                s.zi[i] = (a * z.1) as f32;
+                s.wr[i] = w.0 as f32;
+                s.wi[i] = w.1 as f32;
+                s.inv_a2[i] = inv_a2;
+            };
+            match self.rx_step {
+                Some(step) => {
+                    let (tau0, cycles0, d_cycles) = self.phasor(g, 0);
+                    let d_length = -(g.arr_y * step[0] + g.arr_z * step[1]);
+                    let d_tau = d_length * (1.0 / SPEED_OF_LIGHT);
+                    let q = self.cis.cis_cycles(d_tau * (self.f0 - self.slope * tau0));
+                    let qw = small_cis(d_length * self.beat_cycles_per_metre, &self.cis);
+                    let mut z = self.cis.cis_cycles(cycles0);
+                    let mut w = self.cis.cis_cycles(d_cycles);
+                    for rx in 0..self.n_rx {
+                        put(rx, z, w);
+                        z = (z.0 * q.0 - z.1 * q.1, z.0 * q.1 + z.1 * q.0);
+                        w = (w.0 * qw.0 - w.1 * qw.1, w.0 * qw.1 + w.1 * qw.0);
+                    }
+                }
+                None => {
+                    for rx in 0..self.n_rx {
+                        let (_, cycles0, d_cycles) = self.phasor(g, rx);
+                        put(
+                            rx,
+                            self.cis.cis_cycles(cycles0),
+                            self.cis.cis_cycles(d_cycles),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The same sum evaluated directly: libm sin/cos of the exact f64 phase of every sample
+    /// (the oracle of the fast path, and its speed baseline).
+    fn reference_sum(&self, rx: usize, s: &mut Scratch) {
+        for n in 0..self.n_samples {
+            let (mut re, mut im) = (0.0f64, 0.0f64);
+            for g in &s.geometry {
+                let (_, cycles0, d_cycles) = self.phasor(g, rx);
+                let a = g.amplitude;
+                let phase = std::f64::consts::TAU * (cycles0 + d_cycles * n as f64);
+                let (sn, cs) = phase.sin_cos();
+                re += a * cs;
+                im += a * sn;
+            }
+            s.acc_re[n] = [0.0; W];
+            s.acc_im[n] = [0.0; W];
+            s.acc_re[n][0] = re as f32;
+            s.acc_im[n][0] = im as f32;
+        }
     }
 
     /// Round to the ADC grid and clip; true when the rail is at full scale.

@@ -253,3 +253,50 @@ fn echo_power_follows_the_radar_equation() {
     let ratio_db = 10.0 * (at_2m / measure(4.0)).log10();
     assert!((ratio_db - 12.04).abs() < 0.5, "{ratio_db} dB");
 }
+
+/// The phasor recurrence (f32, renormalised) agrees with the direct f64 evaluation of every
+/// sample's phase, on the pillar corridor with its ghosts and on a turning platform.
+#[test]
+fn fast_rendering_matches_the_direct_evaluation() {
+    let radar = RadarConfig::preset("wheelchair-79g").unwrap();
+    let mut cfg = crate::SimulationConfig::pillars(6.0);
+    cfg.noise = false;
+    let pillars = Simulator::new(radar.clone(), &cfg).unwrap();
+    let turning_path =
+        crate::WaypointPath::new(&[[0.0, 0.0], [2.0, 0.0], [2.0, 5.0]], 1.0, 1.5).unwrap();
+    let scene = crate::scenes::pillars_scene(10.0, radar.mount.height_m).unwrap();
+    let options = RenderOptions {
+        ghosts: true,
+        noise: false,
+        seed: 0,
+    };
+    let turning =
+        Simulator::from_parts(radar.clone(), scene, Box::new(turning_path), 20, options).unwrap();
+    for (name, sim, k) in [("pillars", &pillars, 30), ("turning", &turning, 15)] {
+        let (fast, stats) = render(sim, k);
+        let mut slow = vec![egoradar_types::msg::ComplexI16::default(); fast.len()];
+        let slow_stats = sim.render_frame_reference(k, &mut slow).unwrap();
+        assert_eq!(stats, slow_stats);
+        let worst = fast
+            .iter()
+            .zip(&slow)
+            .map(|(a, b)| {
+                (a.re as i32 - b.re as i32)
+                    .abs()
+                    .max((a.im as i32 - b.im as i32).abs())
+            })
+            .max()
+            .unwrap();
+        let peak = slow
+            .iter()
+            .map(|s| s.re.unsigned_abs().max(s.im.unsigned_abs()))
+            .max()
+            .unwrap();
+        eprintln!(
+            "{name}: {} paths, peak {peak} counts, worst difference {worst} counts",
+            stats.paths
+        );
+        assert!(peak > 20, "{name}: something to compare");
+        assert!(worst <= 1, "{name}: {worst} counts apart");
+    }
+}
