@@ -2,6 +2,7 @@
 //! subcommand (`egoradar service <name>`, each its own process), and the topic tools.
 
 mod launch_cmd;
+mod posegraph_cmd;
 mod services;
 mod topics_cmd;
 
@@ -45,10 +46,34 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// SE(2) pose graphs in g2o format.
+    Posegraph {
+        #[command(subcommand)]
+        command: PosegraphCommand,
+    },
     /// Inspect the topics of running pipelines.
     Topics {
         #[command(subcommand)]
         command: TopicsCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum PosegraphCommand {
+    /// Read VERTEX_SE2/EDGE_SE2, optimise (LM, robust kernel), write the result; print
+    /// initial_chi2, final_chi2 and iterations (chi2 = sum of e'Ωe, as g2o).
+    Optimize {
+        input: PathBuf,
+        output: PathBuf,
+        /// Print the whole report as JSON
+        #[arg(long)]
+        json: bool,
+        /// Gauss-Newton instead of Levenberg-Marquardt
+        #[arg(long)]
+        gauss_newton: bool,
+        /// No robust kernel (plain least squares, as g2o without -robustKernel)
+        #[arg(long)]
+        no_kernel: bool,
     },
 }
 
@@ -114,6 +139,16 @@ fn run(cli: Cli) -> Result<()> {
             domain,
         } => launch_cmd::launch(&file, run_dir, &set, domain),
         Command::Service { name, config } => services::run(&name, &config),
+        Command::Posegraph {
+            command:
+                PosegraphCommand::Optimize {
+                    input,
+                    output,
+                    json,
+                    gauss_newton,
+                    no_kernel,
+                },
+        } => posegraph_cmd::optimize(&input, &output, json, gauss_newton, no_kernel),
         Command::Topics { command } => match command {
             TopicsCommand::List { domain } => topics_cmd::list(domain.as_deref()),
             TopicsCommand::Hz {

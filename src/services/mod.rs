@@ -2,13 +2,20 @@
 //! (`egoradar service <name> --config FILE`, started by the launcher).
 
 mod capture;
+mod dsp;
 mod recorder;
 
 use anyhow::{bail, Context, Result};
+use egoradar_node::{ProcessContext, TopicSubscriber};
+use egoradar_types::topics::RadarConfigTopic;
+use egoradar_types::RadarConfig;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+use std::cell::RefCell;
 use std::path::Path;
 
 /// Services this executable can run; launch files may name only these.
-pub const KNOWN_SERVICES: &[&str] = &["capture", "recorder"];
+pub const KNOWN_SERVICES: &[&str] = &["capture", "dsp", "recorder"];
 
 pub fn run(name: &str, config: &Path) -> Result<()> {
     let text = std::fs::read_to_string(config)
@@ -17,6 +24,7 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
         .with_context(|| format!("parsing service configuration {}", config.display()))?;
     match name {
         "capture" => capture::run(capture::parse(table)?),
+        "dsp" => dsp::run(dsp::parse(table)?),
         "recorder" => recorder::run(recorder::parse(table)?),
         other => bail!(
             "unknown service `{other}` (known: {})",
@@ -30,6 +38,7 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
 pub fn validate(name: &str, section: &toml::Table) -> Result<()> {
     match name {
         "capture" => capture::parse(section.clone()).map(drop),
+        "dsp" => dsp::parse(section.clone()).map(drop),
         "recorder" => recorder::parse(section.clone()).map(drop),
         other => bail!(
             "unknown service `{other}` (known: {})",
@@ -44,5 +53,48 @@ fn take_string(table: &mut toml::Table, key: &str) -> Result<Option<String>> {
         None => Ok(None),
         Some(toml::Value::String(s)) => Ok(Some(s)),
         Some(other) => bail!("`{key}` must be a string, found {}", other.type_str()),
+    }
+}
+
+/// Follows the latched radar configuration topic: yields a configuration when a new one
+/// (a different id) arrives. A configuration that fails to parse is logged and counted.
+pub struct RadarConfigWatch {
+    sub: TopicSubscriber<RadarConfigTopic>,
+    current: RefCell<Option<u64>>,
+}
+
+impl RadarConfigWatch {
+    pub fn new(node: &Node<ipc::Service>, ctx: &ProcessContext) -> Result<Self> {
+        Ok(Self {
+            // Latched topics always overflow safely, whatever the pipeline's pacing.
+            sub: TopicSubscriber::new(node, &ctx.sensor, egoradar_node::Pacing::Live)?,
+            current: RefCell::new(None),
+        })
+    }
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        self.sub.listener()
+    }
+    /// The newest configuration, if it differs from the last one returned.
+    pub fn poll(&self) -> Result<Option<RadarConfig>> {
+        let mut newest = None;
+        self.sub.drain(|h, bytes| {
+            if Some(h.config_id) == *self.current.borrow() {
+                return Ok(());
+            }
+            match std::str::from_utf8(bytes)
+                .map_err(anyhow::Error::from)
+                .and_then(|t| Ok(RadarConfig::from_toml(t)?))
+            {
+                Ok(cfg) => {
+                    *self.current.borrow_mut() = Some(h.config_id);
+                    newest = Some(cfg);
+                }
+                Err(e) => {
+                    tracing::error!("ignoring a radar configuration that does not parse: {e:#}")
+                }
+            }
+            Ok(())
+        })?;
+        Ok(newest)
     }
 }

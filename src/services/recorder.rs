@@ -29,6 +29,8 @@ trait Recorded {
 struct RecordedTopic<T: Topic> {
     sub: TopicSubscriber<T>,
     channel: ChannelId,
+    /// Largest message seen; the writer's buffers are sized to it once.
+    largest: std::cell::Cell<usize>,
 }
 
 impl<T: Topic> Recorded for RecordedTopic<T> {
@@ -42,6 +44,11 @@ impl<T: Topic> Recorded for RecordedTopic<T> {
                 return Ok(());
             }
             let (header, elements) = (header_bytes::<T>(h)?, element_bytes::<T>(elems)?);
+            let size = header.len() + elements.len();
+            if size > self.largest.get() {
+                self.largest.set(size);
+                out.reserve_buffers(size);
+            }
             let s = h.stream();
             let result = if lossless {
                 out.write_blocking(self.channel, s.seq, s.stamp_ns, now_ns(), header, elements)
@@ -80,7 +87,11 @@ impl TopicVisitor for Subscribe<'_> {
         let channel = self
             .out
             .add_channel(&ChannelSpec::for_topic::<T>(&self.ctx.sensor))?;
-        Ok(Box::new(RecordedTopic { sub, channel }))
+        Ok(Box::new(RecordedTopic {
+            sub,
+            channel,
+            largest: std::cell::Cell::new(0),
+        }))
     }
 }
 
@@ -135,7 +146,9 @@ pub fn run(settings: Settings) -> Result<()> {
         ("pacing".to_string(), ctx.pacing.name().to_string()),
         ("topics".to_string(), topics.join(",")),
     ]);
-    let mut out = RecorderThread::spawn(&output_dir, config, metadata, 64)?;
+    // A few frames of slack between receiving and compressing: enough to ride out a slow write,
+    // small enough that the buffer pool (one buffer per queued message) stays bounded.
+    let mut out = RecorderThread::spawn(&output_dir, config, metadata, 8)?;
     let mut recorded = Vec::new();
     for topic in &topics {
         let r = visit_topic(

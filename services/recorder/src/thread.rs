@@ -118,6 +118,20 @@ impl RecorderThread {
     }
 
     /// Enqueue a message, waiting for room: lossless, for offline runs and replay.
+    /// Grow the buffer pool to its limit, each buffer holding at least `message_bytes`, so
+    /// that memory reaches its bound at once instead of creeping up to it (call it when the
+    /// largest message size becomes known, e.g. with the first cube).
+    pub fn reserve_buffers(&self, message_bytes: usize) {
+        if let Ok(mut pool) = self.shared.pool.lock() {
+            for buffer in pool.iter_mut() {
+                buffer.reserve(message_bytes.saturating_sub(buffer.len()));
+            }
+            while pool.len() < self.pool_limit {
+                pool.push(Vec::with_capacity(message_bytes));
+            }
+        }
+    }
+
     pub fn write_blocking(
         &self,
         ch: ChannelId,
