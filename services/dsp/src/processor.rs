@@ -170,6 +170,8 @@ enum Beamformer {
 /// The DSP chain for one radar configuration. See the crate docs for the steps.
 pub struct Processor {
     radar: RadarConfig,
+    /// `radar.id()`, computed once (it serialises the configuration).
+    config_id: u64,
     cfg: DspConfig,
     n_samples: usize,
     n_fft: usize,
@@ -391,6 +393,7 @@ impl Processor {
         };
         Ok(Self {
             radar: radar.clone(),
+            config_id: radar.id(),
             cfg: cfg.clone(),
             n_samples,
             n_fft,
@@ -502,7 +505,7 @@ impl Processor {
     pub fn cube_header(&self, stream: StreamHeader) -> CubeHeader {
         CubeHeader {
             stream,
-            config_id: self.radar.id(),
+            config_id: self.config_id,
             n_samples: self.n_samples as u32,
             n_loops: self.n_loops as u32,
             n_tx: self.n_tx as u32,
@@ -534,7 +537,7 @@ impl Processor {
             && h.n_tx as usize == self.n_tx
             && h.n_rx as usize == self.n_rx
             && h.sample_format == format
-            && (h.config_id == 0 || h.config_id == self.radar.id())
+            && (h.config_id == 0 || h.config_id == self.config_id)
             && samples.len() == self.radar.samples_per_frame()
     }
 

@@ -1,0 +1,60 @@
+//! No heap allocation per frame in steady state, counted by a global allocator. One test
+//! in this binary, so that no other test's allocations are counted.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use egoradar_dsp::{DspConfig, Processor};
+use egoradar_types::config::RadarConfig;
+
+struct Counting;
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_frames_allocate_nothing() {
+    let radar = RadarConfig::preset("iwr1443").unwrap();
+    let points = vec![
+        common::point(&radar, 4.0, 0.2, 0.0, 1.0),
+        common::point(&radar, 9.0, -0.4, 0.0, 1.0),
+        common::point(&radar, 12.0, 0.6, 0.0, 1.0),
+    ];
+    let cube = common::render(&common::scene(&radar, points, 1.0, 1));
+    for cfg in [DspConfig::default(), {
+        let mut c = DspConfig::default();
+        c.angle.method = egoradar_dsp::AngleMethod::Fft;
+        c
+    }] {
+        let mut p = Processor::new(&radar, &cfg).unwrap();
+        // warm-up: the thread pool starts, OS-CFAR scratch reaches its size
+        for _ in 0..2 {
+            p.process_samples(&cube);
+        }
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        for _ in 0..3 {
+            let out = p.process_samples(&cube);
+            assert!(!out.detections.is_empty());
+        }
+        let per_frame = (ALLOCATIONS.load(Ordering::Relaxed) - before) / 3;
+        eprintln!("{:?}: {per_frame} allocations per frame", cfg.angle.method);
+        assert_eq!(per_frame, 0);
+    }
+}
