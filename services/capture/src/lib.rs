@@ -23,6 +23,7 @@ pub mod trajectory;
 mod tests;
 
 use egoradar_types::config::{ConfigError, RadarConfig};
+use egoradar_types::frames::TumPose;
 use egoradar_types::msg::{ComplexI16, GroundTruthPose};
 
 pub use scene::{Floor, PathKind, Scatterer, Scene, Wall};
@@ -337,6 +338,22 @@ impl Simulator {
             vy_mps: v.vy_mps,
             yaw_rate_rps: v.yaw_rate_rps,
         }
+    }
+
+    /// Ground truth of every frame as TUM poses (write with `frames::format_tum`).
+    pub fn ground_truth_tum(&self) -> Vec<TumPose> {
+        (0..self.frame_count)
+            .map(|k| {
+                let g = self.ground_truth(k);
+                TumPose {
+                    stamp_ns: g.stamp_ns,
+                    x: g.x_m,
+                    y: g.y_m,
+                    z: g.z_m,
+                    yaw: g.yaw_rad,
+                }
+            })
+            .collect()
     }
 
     /// Render frame `k` into `out` (`samples_per_frame()` samples, `[chirp][rx][sample]`).

@@ -58,9 +58,31 @@
 //!   (Bartlett, Capon) must use this steering vector. For a uniform azimuth row of pitch `d`
 //!   ordered by increasing y (both presets: `azimuth_elements()` in order), a plain FFT of
 //!   size `Q` over the row peaks at the signed bin `q = −Q d sin θ cos φ / λ`: a target on the
-//!   LEFT (θ > 0) lands at NEGATIVE spatial frequency, as in TI's demos (their x is to the
-//!   right). Invert with `sin θ = −q λ / (Q d)` (with `cos φ ≈ 1`). See
+//!   LEFT (θ > 0) lands at NEGATIVE spatial frequency (TI's demos, whose x points right,
+//!   read positive spatial frequency as positive x; check the RX order of a real capture
+//!   before relying on that). Invert with `sin θ = −q λ / (Q d)` (with `cos φ ≈ 1`). See
 //!   [`expected_azimuth_frequency`].
+//! * Ranges and angles are those of the radar, not of `base_link`: the mount's lever arm
+//!   (`mount.x_m` = 5 cm on the IWR1443 preset) is the DSP's / matcher's to apply.
+//!
+//! # Antenna gain, culling, speed, determinism
+//!
+//! Every TX and RX element has the power pattern `G0 cos^qa(az) cos^qe(el)` (zero behind the
+//! array), `q` chosen so the pattern is -3 dB at half of `element_beamwidth_*_deg`; the TX
+//! gain is taken towards the departure direction, the RX gain from the arrival direction,
+//! evaluated at the first and last chirp of the frame and interpolated linearly between
+//! (they change by hundredths of a dB within a frame), while the spreading loss and all
+//! phases are exact per chirp. Paths are dropped when their length beats above the IF band,
+//! when they arrive from behind the array or are blocked by an opaque wall, and when even a
+//! matched filter over the whole cube would see them below -10 dB SNR. Along the samples a
+//! path costs one complex multiply (f32, three vectors of eight paths side by side,
+//! magnitude renormalised every 64 samples); [`Simulator::render_frame_reference`]
+//! evaluates the same sum with f64 sin/cos per sample and agrees to a count. Chirps are
+//! rendered in parallel; noise comes from ChaCha8 keyed by (seed, frame) with one stream
+//! per chirp, and all sums run in a fixed order, so the bytes depend only on the seed and
+//! the frame, not on the order, the thread count or the SIMD width.
+//!
+//! [`Simulator::render_frame_reference`]: crate::Simulator::render_frame_reference
 //!
 //! Not modelled: the echo's first `τ` of each chirp (the ADC window is assumed to start
 //! after it), the quadratic `S · dτ/dt · t²` phase (below 0.01 cycles), near-field
@@ -87,7 +109,7 @@ pub const LOAD_OHM: f64 = 50.0;
 /// below this SNR (power ratio): -10 dB.
 const CULL_CUBE_SNR: f64 = 0.1;
 
-/// Paths rendered side by side by the per-sample phasor recurrence (two vectors of `W`).
+/// Paths rendered side by side by the per-sample phasor recurrence (three vectors of `W`).
 const LANES: usize = 3 * W;
 /// Samples between renormalisations of the f32 recurrence.
 const RENORM_EVERY: usize = 64;
@@ -359,7 +381,7 @@ fn renormalise(zr: V, zi: V, inv_a2: V) -> (V, V) {
 }
 
 /// Sum of the recurrences `z_p(n) = z_p(0) w_p^n` over all paths, lane-wise into
-/// `s.acc_*` (reduced by the caller): one complex multiply per sample per path, two
+/// `s.acc_*` (reduced by the caller): one complex multiply per sample per path, three
 /// vectors of paths in flight to hide the multiply latency, the magnitude pulled back every
 /// `RENORM_EVERY` samples so f32 rounding cannot grow. The state stays in registers as
 /// plain values; the fixed order of the sums makes the bytes independent of the SIMD width.
