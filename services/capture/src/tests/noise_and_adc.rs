@@ -125,6 +125,7 @@ fn the_same_seed_gives_the_same_bytes_in_any_order_and_thread_count() {
     cfg.seed = 42;
     cfg.max_frames = Some(4);
     let sim = Simulator::new(radar.clone(), &cfg).unwrap();
+    assert_eq!(sim.frame_count(), 4, "max_frames cuts the run");
     let (a3, _) = render(&sim, 3);
     let (a1, _) = render(&sim, 1);
     let single = rayon::ThreadPoolBuilder::new()

@@ -300,3 +300,25 @@ fn fast_rendering_matches_the_direct_evaluation() {
         assert!(worst <= 1, "{name}: {worst} counts apart");
     }
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(12))]
+
+    /// Anywhere in the field of view and range, a point lands in its predicted range bin and
+    /// at its predicted spatial frequency (a short frame of 8 loops keeps this fast).
+    #[test]
+    fn any_point_in_view_lands_where_predicted(range in 1.0f64..10.5, az_deg in -60.0f64..60.0) {
+        let mut radar = RadarConfig::preset("wheelchair-79g").unwrap();
+        radar.chirp_loops = 8;
+        let az = az_deg.to_radians();
+        let sim = one_target(&radar, range, 0.0, az, 0.0, 21);
+        let (raw, _) = render(&sim, 0);
+        let peak = find_peak(&Cube::new(&radar, &raw), radar.adc_samples);
+        let k = expected_range_bin(&radar, range, 0.0);
+        proptest::prop_assert!((peak.range_bin - k).abs() < 0.5, "range bin {} vs {k}", peak.range_bin);
+        let q = 64;
+        let nu = expected_azimuth_frequency(&radar, az, 0.0).unwrap();
+        let measured = angle_peak(&radar, &peak, q, true);
+        proptest::prop_assert!((measured - q as f64 * nu).abs() <= 0.5, "angle bin {measured} vs {}", q as f64 * nu);
+    }
+}
