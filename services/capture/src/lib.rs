@@ -55,7 +55,7 @@ impl SimError {
 }
 
 /// Which seed scene to simulate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SceneKind {
     Pillars,
@@ -68,7 +68,7 @@ fn default_true() -> bool {
 
 /// One `[capture]` section of a launch file, minus `source`, `radar` and `pacing`, which the
 /// service strips first.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulationConfig {
     /// `"pillars"` or `"warehouse"`.

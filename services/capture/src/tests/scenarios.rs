@@ -306,6 +306,8 @@ fn launch_file_sections_parse_with_defaults_and_refuse_unknown_keys() {
     let w: SimulationConfig =
         toml::from_str("scene = \"warehouse\"\nflight = 3\nghosts = false\nseed = 5\n").unwrap();
     assert_eq!((w.flight, w.ghosts, w.seed), (Some(3), false, 5));
+    let back: SimulationConfig = toml::from_str(&toml::to_string(&w).unwrap()).unwrap();
+    assert_eq!(back, w);
     let err = toml::from_str::<SimulationConfig>("scene = \"pillars\"\nsped_kmh = 6\n")
         .unwrap_err()
         .to_string();
