@@ -137,15 +137,15 @@ fn main() {
             t.saturated
         );
         if baseline && (name.ends_with("1 km/h") || name.ends_with("flight 1")) {
+            // CPU time, so that other jobs on the machine do not skew the ratio.
             let r = time_frames(&sim, &frames[..1], true);
-            let f = time_frames(&sim, &frames[..1], false);
             println!(
-                "{:<20} baseline (direct sin/cos per sample, frame {}): {:.1} ms, {:.0}x slower than the recurrence ({:.2} ms)",
+                "{:<20} baseline (direct f64 sin/cos per sample, frame {}): {:.0} ms CPU, {:.0}x the recurrence's {:.1} ms CPU",
                 "",
                 frames[0],
-                r.mean_ms,
-                r.mean_ms / f.mean_ms,
-                f.mean_ms
+                r.cpu_ms,
+                r.cpu_ms / t.cpu_ms.max(1e-3),
+                t.cpu_ms
             );
         }
     }
