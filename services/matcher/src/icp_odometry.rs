@@ -7,7 +7,7 @@ use crate::odometry::{
     platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
     Twist,
 };
-use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED};
+use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -31,6 +31,9 @@ pub struct MatcherConfig {
     pub include_coasting: bool,
     /// Start ICP from the constant-velocity prediction instead of the identity.
     pub constant_velocity_prior: bool,
+    /// Until the first valid step, use tentative tracks too: confirmation takes M frames
+    /// during which the platform already moves, and a step lost then is never recovered.
+    pub bootstrap_with_tentative: bool,
 }
 
 impl Default for MatcherConfig {
@@ -41,6 +44,7 @@ impl Default for MatcherConfig {
             correspondence: Correspondence::NearestNeighbour,
             include_coasting: false,
             constant_velocity_prior: true,
+            bootstrap_with_tentative: true,
         }
     }
 }
@@ -117,9 +121,11 @@ impl IcpOdometry {
         let mut frame = std::mem::take(&mut self.scratch);
         frame.points.clear();
         frame.ids.clear();
+        let bootstrapping = self.cfg.bootstrap_with_tentative && self.odo.twist().is_none();
         for t in tracks {
             let usable = t.state == TRACK_CONFIRMED
-                || (self.cfg.include_coasting && t.state == TRACK_COASTING);
+                || (self.cfg.include_coasting && t.state == TRACK_COASTING)
+                || (bootstrapping && t.state == TRACK_TENTATIVE);
             if usable {
                 frame.points.push([t.x_m as f64, t.y_m as f64]);
                 frame.ids.push(t.id);

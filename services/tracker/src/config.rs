@@ -30,6 +30,11 @@ pub struct DopplerConfig {
     /// Half the Doppler ambiguity interval (the radar's maximum unambiguous speed), m/s;
     /// residuals are wrapped into ±this. Zero disables wrapping.
     pub unambiguous_velocity_mps: f64,
+    /// When no ego-velocity is given (start-up), estimate the sensor's velocity from the
+    /// detections' Doppler (robust fit of v_r = −v·u over the frame) and test against it.
+    pub estimate_ego_when_unknown: bool,
+    /// That estimate is used only if at least this fraction of the detections agree with it.
+    pub min_inlier_fraction: f64,
 }
 
 impl Default for DopplerConfig {
@@ -40,6 +45,8 @@ impl Default for DopplerConfig {
             ego_sigma_mps: 0.05,
             gate_sigmas: 4.0,
             unambiguous_velocity_mps: 0.0,
+            estimate_ego_when_unknown: true,
+            min_inlier_fraction: 0.5,
         }
     }
 }
@@ -75,6 +82,9 @@ pub struct TrackerConfig {
     pub min_birth_power_db: f64,
     /// Report confirmed tracks that missed this frame (state COASTING) as well.
     pub report_coasting: bool,
+    /// Report tentative tracks as well (state TENTATIVE). Consumers filter by `state`; the
+    /// ICP matcher uses them only to bootstrap its first step, before anything is confirmed.
+    pub report_tentative: bool,
     /// A gap between frames longer than this resets all tracks, s.
     pub max_gap_s: f64,
     /// Weight of the newest detection in a track's power average.
@@ -102,6 +112,7 @@ impl Default for TrackerConfig {
             max_misses: 3,
             min_birth_power_db: f64::NEG_INFINITY,
             report_coasting: false,
+            report_tentative: true,
             max_gap_s: 1.0,
             power_smoothing: 0.3,
             sensor_x_m: 0.0,
@@ -174,6 +185,12 @@ impl TrackerConfig {
         pos("max_gap_s", self.max_gap_s)?;
         pos("doppler.sigma_mps", self.doppler.sigma_mps)?;
         pos("doppler.gate_sigmas", self.doppler.gate_sigmas)?;
+        if !(0.0..=1.0).contains(&self.doppler.min_inlier_fraction) {
+            return Err(TrackerConfigError {
+                field: "doppler.min_inlier_fraction",
+                reason: "must be in [0, 1]".into(),
+            });
+        }
         if !(self.azimuth_cos_floor > 0.0 && self.azimuth_cos_floor <= 1.0) {
             return Err(TrackerConfigError {
                 field: "azimuth_cos_floor",

@@ -5,23 +5,26 @@
 //!
 //! ```
 //! use egoradar_tracker::{Tracker, TrackerConfig, EgoMotion};
-//! use egoradar_types::msg::Detection;
+//! use egoradar_types::msg::{Detection, TRACK_CONFIRMED};
 //!
 //! let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
 //! let d = Detection { range_m: 5.0, x_m: 5.0, radial_velocity_mps: -0.3, ..Default::default() };
 //! let ego = EgoMotion { vx_mps: 0.3, ..Default::default() };
 //! for k in 0..3u64 {
 //!     let tracks = tracker.update(k * 100_000_000, &[d], Some(ego)).unwrap();
-//!     assert_eq!(tracks.len(), if k == 2 { 1 } else { 0 });
+//!     let confirmed = tracks.iter().filter(|t| t.state == TRACK_CONFIRMED).count();
+//!     assert_eq!(confirmed, if k == 2 { 1 } else { 0 });
 //! }
 //! ```
 
 pub mod assoc;
 pub mod config;
+pub mod doppler;
 pub mod kalman;
 pub mod tracker;
 
 pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
+pub use doppler::{estimate_sensor_velocity, DopplerVelocity};
 pub use tracker::{
     doppler_residual, measurement_covariance, EgoMotion, FrameStats, Tracker, TrackerError,
 };

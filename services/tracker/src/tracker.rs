@@ -5,6 +5,7 @@
 
 use crate::assoc::{global_nearest_neighbour, nearest_neighbour, Gated};
 use crate::config::{Association, TrackerConfig, TrackerConfigError};
+use crate::doppler::estimate_sensor_velocity;
 use crate::kalman::{self, Cv};
 use egoradar_types::msg::{Detection, Track, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use nalgebra::{Matrix2, Vector2};
@@ -59,6 +60,8 @@ pub struct FrameStats {
     pub tentative: u32,
     /// The frame followed a gap longer than `max_gap_s`: all tracks were dropped.
     pub reset: bool,
+    /// No ego-velocity was given; the Doppler estimate of this frame stood in.
+    pub ego_from_doppler: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -132,7 +135,8 @@ impl Tracker {
         self.tracks.iter().map(|t| self.to_msg(t)).collect()
     }
 
-    /// One frame: returns the confirmed tracks (and coasting ones if configured).
+    /// One frame: returns the confirmed tracks, and tentative and coasting ones if configured
+    /// (`state` tells them apart).
     pub fn update(
         &mut self,
         stamp_ns: u64,
@@ -157,7 +161,21 @@ impl Tracker {
             detections: detections.len() as u32,
             ..FrameStats::default()
         };
-        let ego = ego.filter(EgoMotion::is_finite);
+        let mut ego = ego.filter(EgoMotion::is_finite);
+        // Extra uncertainty of the ego velocity, (vx, vy) covariance, when it is estimated.
+        let mut ego_cov = None;
+        if ego.is_none() && self.cfg.doppler.enabled && self.cfg.doppler.estimate_ego_when_unknown {
+            // Start-up: no odometry yet, but the Doppler of a static world tells the speed.
+            if let Some(v) = estimate_sensor_velocity(&self.cfg, detections) {
+                ego = Some(EgoMotion {
+                    vx_mps: v.vx_mps,
+                    vy_mps: v.vy_mps,
+                    yaw_rate_rps: 0.0,
+                });
+                ego_cov = Some(v.covariance);
+                stats.ego_from_doppler = true;
+            }
+        }
 
         // Time and prediction.
         let dt = match self.last_stamp_ns {
@@ -191,7 +209,7 @@ impl Tracker {
                 continue;
             }
             if let Some(e) = ego {
-                if self.cfg.doppler.enabled && !self.doppler_consistent(d, &e) {
+                if self.cfg.doppler.enabled && !self.doppler_consistent(d, &e, ego_cov.as_ref()) {
                     stats.doppler_rejected += 1;
                     continue;
                 }
@@ -336,6 +354,9 @@ impl Tracker {
                 }
             } else {
                 stats.tentative += 1;
+                if self.cfg.report_tentative {
+                    out.push(self.to_msg(t));
+                }
             }
         }
         out.sort_by_key(|t| t.id);
@@ -344,14 +365,31 @@ impl Tracker {
     }
 
     /// Whether a detection's radial velocity is what a static point would show.
-    fn doppler_consistent(&self, d: &Detection, ego: &EgoMotion) -> bool {
+    /// `ego_cov`: covariance of an estimated ego velocity, projected on the line of sight
+    /// so a poorly conditioned estimate widens the gate instead of rejecting real points.
+    fn doppler_consistent(
+        &self,
+        d: &Detection,
+        ego: &EgoMotion,
+        ego_cov: Option<&[[f64; 2]; 2]>,
+    ) -> bool {
         let Some(res) = doppler_residual(&self.cfg, d, ego) else {
             // No usable Doppler: nothing to test, keep it.
             return true;
         };
         let dc = &self.cfg.doppler;
-        let sigma = (dc.sigma_mps * dc.sigma_mps + dc.ego_sigma_mps * dc.ego_sigma_mps).sqrt();
-        res.abs() <= dc.gate_sigmas * sigma
+        let mut var = dc.sigma_mps * dc.sigma_mps + dc.ego_sigma_mps * dc.ego_sigma_mps;
+        if let Some(c) = ego_cov {
+            let (dx, dy) = (
+                d.x_m as f64 - self.cfg.sensor_x_m,
+                d.y_m as f64 - self.cfg.sensor_y_m,
+            );
+            let rho = dx.hypot(dy).max(1e-6);
+            let u = [dx / rho, dy / rho];
+            var +=
+                u[0] * (c[0][0] * u[0] + c[0][1] * u[1]) + u[1] * (c[1][0] * u[0] + c[1][1] * u[1]);
+        }
+        res.abs() <= dc.gate_sigmas * var.sqrt()
     }
 
     fn to_msg(&self, t: &TrackState) -> Track {

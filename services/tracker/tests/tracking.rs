@@ -2,11 +2,18 @@
 //! global nearest neighbour, Doppler ghost suppression, and bad input.
 
 use egoradar_tracker::{Association, EgoMotion, Tracker, TrackerConfig, TrackerError};
-use egoradar_types::msg::{Detection, TRACK_CONFIRMED};
+use egoradar_types::msg::{Detection, Track, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const DT_NS: u64 = 100_000_000;
+
+/// The confirmed tracks of an update (tentative ones are reported too, by default).
+fn confirmed(out: Vec<Track>) -> Vec<Track> {
+    out.into_iter()
+        .filter(|t| t.state == TRACK_CONFIRMED)
+        .collect()
+}
 
 /// A detection at base_link (x, y) with the given radial velocity.
 fn det(x: f64, y: f64, vr: f64) -> Detection {
@@ -44,6 +51,10 @@ fn confirms_in_m_of_n_and_drops_after_misses() {
     for (k, hit) in pattern.iter().enumerate() {
         let input: &[Detection] = if *hit { &d } else { &[] };
         let out = tr.update(k as u64 * DT_NS, input, ego).unwrap();
+        if k == 0 {
+            assert_eq!(out[0].state, TRACK_TENTATIVE);
+        }
+        let out = confirmed(out);
         if k < 4 {
             assert!(out.is_empty(), "confirmed too early at frame {k}");
         } else {
@@ -84,13 +95,15 @@ fn tentative_track_dies_once_m_of_n_is_out_of_reach() {
 }
 
 fn crossing_run(association: Association) -> (bool, usize) {
-    let cfg = TrackerConfig {
+    let mut cfg = TrackerConfig {
         association,
         accel_sigma_mps2: 0.5,
         confirm_hits: 2,
         confirm_window: 3,
         ..TrackerConfig::default()
     };
+    // Moving targets: the static-world Doppler test does not apply.
+    cfg.doppler.enabled = false;
     let mut tr = Tracker::new(cfg).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let noise = 0.01;
@@ -120,7 +133,7 @@ fn crossing_run(association: Association) -> (bool, usize) {
         if k % 2 == 1 {
             dets.reverse(); // order must not matter
         }
-        let out = tr.update(k * DT_NS, &dets, None).unwrap();
+        let out = confirmed(tr.update(k * DT_NS, &dets, None).unwrap());
         let near = |p: (f64, f64)| {
             out.iter()
                 .find(|tk| ((tk.x_m as f64 - p.0).hypot(tk.y_m as f64 - p.1)) < 0.1)
@@ -185,7 +198,7 @@ fn ghost_run(doppler: bool) -> (usize, bool) {
         let (px, py) = pillars[ghost_of];
         let (gx, gy) = (px - dx, 7.0 - py);
         dets.push(det(gx, gy, static_vr(px - dx, py, &ego)));
-        last = tr.update(k * DT_NS, &dets, Some(ego)).unwrap();
+        last = confirmed(tr.update(k * DT_NS, &dets, Some(ego)).unwrap());
         ghost_tracked |= last
             .iter()
             .any(|t| ((t.x_m as f64 - gx).hypot(t.y_m as f64 - gy)) < 0.3);
@@ -263,9 +276,43 @@ fn static_scene_tracks_converge_to_minus_ego_velocity() {
     for k in 0..30u64 {
         let dx = v * k as f64 * 0.1;
         let dets = [det(5.0 - dx, 1.0, static_vr(5.0 - dx, 1.0, &ego))];
-        out = tr.update(k * DT_NS, &dets, Some(ego)).unwrap();
+        out = confirmed(tr.update(k * DT_NS, &dets, Some(ego)).unwrap());
     }
     assert_eq!(out.len(), 1);
     assert!((out[0].vx_mps as f64 + v).abs() < 0.05, "{}", out[0].vx_mps);
     assert!((out[0].x_m as f64 - (5.0 - v * 2.9)).abs() < 0.02);
+}
+
+#[test]
+fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
+    // No ego-velocity is given at all: the tracker estimates it from the frame's Doppler.
+    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let ego = EgoMotion {
+        vx_mps: 6.0 / 3.6,
+        ..Default::default()
+    };
+    // A corridor close by, so the lines of sight span a wide sector (a narrow one cannot
+    // tell a ghost's Doppler from a sideways velocity, and the gate widens accordingly).
+    let pillars = [
+        (4.0, 1.5),
+        (5.0, -1.5),
+        (7.0, 1.5),
+        (8.0, -1.5),
+        (10.0, 0.2),
+        (11.0, 1.5),
+    ];
+    for k in 0..10u64 {
+        let dx = ego.vx_mps * k as f64 * 0.1;
+        let mut dets: Vec<Detection> = pillars
+            .iter()
+            .map(|&(x, y)| det(x - dx, y, static_vr(x - dx, y, &ego)))
+            .collect();
+        // Ghost of the first pillar in a wall at y = 3.5 m.
+        dets.push(det(4.0 - dx, 5.5, static_vr(4.0 - dx, 1.5, &ego)));
+        let out = tr.update(k * DT_NS, &dets, None).unwrap();
+        assert!(tr.last_stats().ego_from_doppler);
+        assert_eq!(tr.last_stats().doppler_rejected, 1, "frame {k}");
+        assert!(out.iter().all(|t| (t.y_m - 5.5).abs() > 0.3));
+    }
+    assert_eq!(confirmed(tr.all_tracks()).len(), 6);
 }

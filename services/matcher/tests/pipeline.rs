@@ -1,0 +1,121 @@
+//! Tracker → ICP odometry on seed 000's scenario without IPC: a corridor of pillars, the
+//! wheelchair driving straight at 1 and 6 km/h at 10 Hz, noisy polar detections with
+//! static-world Doppler, multipath ghosts at 6 km/h. The estimate must stay close to truth.
+
+use egoradar_matcher::{Correspondence, IcpOdometry, MatcherConfig};
+use egoradar_tracker::{EgoMotion, Tracker, TrackerConfig};
+use egoradar_types::msg::Detection;
+use egoradar_types::Se2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+struct Run {
+    mean_err_m: f64,
+    max_err_m: f64,
+    invalid: usize,
+}
+
+fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, correspondence: Correspondence) -> Run {
+    let mut rng = ChaCha8Rng::seed_from_u64(2024);
+    // Two rows of pillars 1.5 m either side, every 2.5 m, plus a few clutter posts.
+    let mut world: Vec<[f64; 2]> = Vec::new();
+    for k in 0..16 {
+        world.push([2.0 + 2.5 * k as f64, 1.5]);
+        world.push([3.2 + 2.5 * k as f64, -1.5]);
+    }
+    for _ in 0..8 {
+        world.push([rng.gen_range(3.0..40.0), rng.gen_range(-3.0..3.0)]);
+    }
+    let v = speed_kmh / 3.6;
+    let (nr, na) = (
+        Normal::new(0.0, 0.01).unwrap(),
+        Normal::new(0.0, 0.004).unwrap(),
+    );
+    let nd = Normal::new(0.0, 0.03).unwrap();
+    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut matcher = IcpOdometry::new(MatcherConfig {
+        correspondence,
+        ..MatcherConfig::default()
+    })
+    .unwrap();
+    let (mut sum, mut max, mut n, mut invalid) = (0.0, 0.0f64, 0, 0);
+    for k in 0..frames {
+        let truth = Se2::new(v * 0.1 * k as f64, 0.0, 0.0);
+        let inv = truth.inverse();
+        let mut dets = Vec::new();
+        for w in &world {
+            let p = inv.transform_point(*w);
+            let (r, az) = (p[0].hypot(p[1]), p[1].atan2(p[0]));
+            if !(0.5..12.0).contains(&r) || az.abs() > 1.2 {
+                continue;
+            }
+            let vr = -v * az.cos();
+            let (rm, am) = (r + nr.sample(&mut rng), az + na.sample(&mut rng));
+            dets.push(detection(rm, am, vr + nd.sample(&mut rng), 30.0));
+            // A multipath ghost via the wall at y = 2.5 m: mirrored position, the
+            // direct path's Doppler, weaker. Present on a third of the frames.
+            if ghosts && p[1] > 0.0 && rng.gen_bool(0.33) {
+                let g = [p[0], 5.0 - p[1]];
+                let (gr, ga) = (g[0].hypot(g[1]), g[1].atan2(g[0]));
+                dets.push(detection(gr, ga, vr, 18.0));
+            }
+        }
+        let ego = matcher.twist().map(|t| EgoMotion {
+            vx_mps: t.vx_mps,
+            vy_mps: t.vy_mps,
+            yaw_rate_rps: t.yaw_rate_rps,
+        });
+        let tracks = tracker.update(k * 100_000_000, &dets, ego).unwrap();
+        if let Some(out) = matcher.process_tracks(k * 100_000_000, &tracks).unwrap() {
+            let p = out.odometry.pose;
+            let e = (p.x - truth.x).hypot(p.y - truth.y);
+            sum += e;
+            max = max.max(e);
+            n += 1;
+            invalid += (out.odometry.flags != 0) as usize;
+        }
+    }
+    Run {
+        mean_err_m: sum / n.max(1) as f64,
+        max_err_m: max,
+        invalid,
+    }
+}
+
+fn detection(r: f64, az: f64, vr: f64, power_db: f32) -> Detection {
+    Detection {
+        range_m: r as f32,
+        azimuth_rad: az as f32,
+        radial_velocity_mps: vr as f32,
+        x_m: (r * az.cos()) as f32,
+        y_m: (r * az.sin()) as f32,
+        power_db,
+        snr_db: power_db - 10.0,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn wheelchair_corridor_1kmh() {
+    for c in [Correspondence::NearestNeighbour, Correspondence::TrackIds] {
+        let r = corridor_run(1.0, 200, false, c);
+        eprintln!(
+            "1 km/h {c:?}: mean {:.4} m, max {:.4} m, invalid {}",
+            r.mean_err_m, r.max_err_m, r.invalid
+        );
+        assert!(r.mean_err_m < 0.03 && r.invalid <= 3, "{c:?}");
+    }
+}
+
+#[test]
+fn wheelchair_corridor_6kmh_with_ghosts() {
+    for c in [Correspondence::NearestNeighbour, Correspondence::TrackIds] {
+        let r = corridor_run(6.0, 120, true, c);
+        eprintln!(
+            "6 km/h ghosts {c:?}: mean {:.4} m, max {:.4} m, invalid {}",
+            r.mean_err_m, r.max_err_m, r.invalid
+        );
+        assert!(r.max_err_m < 0.1 && r.invalid <= 3, "{c:?}");
+    }
+}
