@@ -78,7 +78,14 @@ struct Timing {
 }
 
 fn run(frames: &[Vec<Detection>], poses: &[Se2], search: NeighbourSearch) -> Timing {
-    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    // The measurement noise the tracker assumes matches the simulated detections' (too
+    // large a sigma over-smooths and lags through turns).
+    let mut tracker = Tracker::new(TrackerConfig {
+        range_sigma_m: 0.01,
+        azimuth_sigma_rad: 0.004,
+        ..TrackerConfig::default()
+    })
+    .unwrap();
     let mut cfg = MatcherConfig::default();
     cfg.icp.search = search;
     let mut matcher = IcpOdometry::new(cfg).unwrap();
