@@ -34,7 +34,10 @@ fn numbers<const N: usize>(line: usize, tag: &str, fields: &[&str]) -> Result<[f
     if fields.len() != N {
         return Err(err(
             line,
-            format!("{tag} needs {N} values after the tag, found {}", fields.len()),
+            format!(
+                "{tag} needs {N} values after the tag, found {}",
+                fields.len()
+            ),
         ));
     }
     let mut out = [0.0; N];
@@ -81,7 +84,10 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
                 let vid = id(line, tag, first)?;
                 let [x, y, th] = numbers::<3>(line, tag, vals)?;
                 if let Some(prev) = vertex_line.insert(vid, line) {
-                    return Err(err(line, format!("duplicate vertex {vid} (first on line {prev})")));
+                    return Err(err(
+                        line,
+                        format!("duplicate vertex {vid} (first on line {prev})"),
+                    ));
                 }
                 graph
                     .add_vertex(vid, Se2::new(x, y, th))
@@ -89,7 +95,10 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
             }
             "EDGE_SE2" => {
                 if rest.len() < 2 {
-                    return Err(err(line, "EDGE_SE2 needs two vertex ids, a measurement and an information matrix"));
+                    return Err(err(
+                        line,
+                        "EDGE_SE2 needs two vertex ids, a measurement and an information matrix",
+                    ));
                 }
                 let a = id(line, tag, rest[0])?;
                 let b = id(line, tag, rest[1])?;
@@ -118,7 +127,8 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
         }
     }
     for (tag, (first, count)) in unknown_tags {
-        let w = format!("ignored {count} line(s) with unsupported tag {tag} (first on line {first})");
+        let w =
+            format!("ignored {count} line(s) with unsupported tag {tag} (first on line {first})");
         tracing::warn!("{w}");
         warnings.push(w);
     }
@@ -146,7 +156,11 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
 pub fn format_g2o(graph: &PoseGraph) -> String {
     let mut out = String::with_capacity(64 * graph.vertices.len() + 128 * graph.edges.len());
     for v in &graph.vertices {
-        let _ = writeln!(out, "VERTEX_SE2 {} {} {} {}", v.id, v.pose.x, v.pose.y, v.pose.yaw);
+        let _ = writeln!(
+            out,
+            "VERTEX_SE2 {} {} {} {}",
+            v.id, v.pose.x, v.pose.y, v.pose.yaw
+        );
     }
     let fixed: Vec<String> = graph
         .vertices
@@ -208,7 +222,11 @@ pub fn write_g2o(path: &Path, graph: &PoseGraph) -> Result<(), OptimiserError> {
 
 /// Read `input`, optimise, write the optimised graph to `output`. The report serialises to
 /// JSON with `initial_chi2`, `final_chi2`, `iterations` and the rest of [`SolveReport`].
-pub fn optimize_g2o(input: &Path, output: &Path, opts: &SolverOptions) -> Result<Report, OptimiserError> {
+pub fn optimize_g2o(
+    input: &Path,
+    output: &Path,
+    opts: &SolverOptions,
+) -> Result<Report, OptimiserError> {
     let (mut graph, parse_warnings) = read_g2o(input)?;
     let mut report = optimise(&mut graph, opts)?;
     write_g2o(output, &graph)?;

@@ -1,6 +1,9 @@
 //! The SE(2) pose graph: vertices, relative-pose edges with information matrices, and the
 //! standard graph-SLAM error and Jacobians (the formulation of g2o's `EdgeSE2`).
 
+// 3x3 matrix arithmetic reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::HashMap;
 
 use egoradar_types::frames::{wrap_angle, Se2};
@@ -177,7 +180,8 @@ pub(crate) fn check_information(m: &Mat3) -> Result<(), String> {
 }
 
 pub(crate) fn det(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
@@ -188,7 +192,8 @@ pub fn invert3(m: &Mat3) -> Option<Mat3> {
     if !d.is_finite() || d.abs() <= 1e-12 * scale.powi(3) || scale == 0.0 {
         return None;
     }
-    let c = |r0: usize, r1: usize, c0: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
+    let c =
+        |r0: usize, r1: usize, c0: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
     let adj = [
         [c(1, 2, 1, 2), -c(0, 2, 1, 2), c(0, 1, 1, 2)],
         [-c(1, 2, 0, 2), c(0, 2, 0, 2), -c(0, 1, 0, 2)],
@@ -314,10 +319,26 @@ mod tests {
     #[test]
     fn jacobians_match_numerical_differentiation() {
         let cases = [
-            (Se2::new(0.0, 0.0, 0.0), Se2::new(1.0, 0.0, 0.0), Se2::new(1.0, 0.0, 0.0)),
-            (Se2::new(1.0, -2.0, 0.7), Se2::new(3.0, 1.5, -2.9), Se2::new(0.3, 0.2, 2.8)),
-            (Se2::new(-4.0, 2.5, 3.1), Se2::new(-3.0, 2.0, -3.1), Se2::new(-0.5, 1.2, -1.0)),
-            (Se2::new(10.0, 7.0, -1.5), Se2::new(9.0, 8.0, 1.4), Se2::new(2.0, -3.0, 0.1)),
+            (
+                Se2::new(0.0, 0.0, 0.0),
+                Se2::new(1.0, 0.0, 0.0),
+                Se2::new(1.0, 0.0, 0.0),
+            ),
+            (
+                Se2::new(1.0, -2.0, 0.7),
+                Se2::new(3.0, 1.5, -2.9),
+                Se2::new(0.3, 0.2, 2.8),
+            ),
+            (
+                Se2::new(-4.0, 2.5, 3.1),
+                Se2::new(-3.0, 2.0, -3.1),
+                Se2::new(-0.5, 1.2, -1.0),
+            ),
+            (
+                Se2::new(10.0, 7.0, -1.5),
+                Se2::new(9.0, 8.0, 1.4),
+                Se2::new(2.0, -3.0, 0.1),
+            ),
         ];
         for (xi, xj, z) in cases {
             let (e, a, b) = edge_error_jacobians(&xi, &xj, &z);
@@ -325,8 +346,18 @@ mod tests {
             let (na, nb) = numeric(&xi, &xj, &z);
             for r in 0..3 {
                 for c in 0..3 {
-                    assert!((a[r][c] - na[r][c]).abs() < 1e-6, "A[{r}][{c}] {} vs {}", a[r][c], na[r][c]);
-                    assert!((b[r][c] - nb[r][c]).abs() < 1e-6, "B[{r}][{c}] {} vs {}", b[r][c], nb[r][c]);
+                    assert!(
+                        (a[r][c] - na[r][c]).abs() < 1e-6,
+                        "A[{r}][{c}] {} vs {}",
+                        a[r][c],
+                        na[r][c]
+                    );
+                    assert!(
+                        (b[r][c] - nb[r][c]).abs() < 1e-6,
+                        "B[{r}][{c}] {} vs {}",
+                        b[r][c],
+                        nb[r][c]
+                    );
                 }
             }
         }
@@ -342,11 +373,17 @@ mod tests {
 
     #[test]
     fn covariance_inverts_and_bad_ones_are_refused() {
-        let info = information_from_covariance(&[0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1]).unwrap();
+        let info =
+            information_from_covariance(&[0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1]).unwrap();
         assert!((info[0][0] - 10.0).abs() < 1e-9 && info[0][1].abs() < 1e-12);
         assert!(information_from_covariance(&[0.0; 9]).is_none());
-        assert!(information_from_covariance(&[1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]).is_none());
-        assert!(information_from_covariance(&[f64::NAN, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).is_none());
+        assert!(
+            information_from_covariance(&[1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0]).is_none()
+        );
+        assert!(
+            information_from_covariance(&[f64::NAN, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+                .is_none()
+        );
     }
 
     #[test]
@@ -359,7 +396,9 @@ mod tests {
         assert!(g.add_edge(0, 5, Se2::IDENTITY, IDENTITY3).is_err());
         let neg = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         assert!(g.add_edge(0, 1, Se2::IDENTITY, neg).is_err());
-        assert!(g.add_edge(0, 1, Se2::new(f64::NAN, 0.0, 0.0), IDENTITY3).is_err());
+        assert!(g
+            .add_edge(0, 1, Se2::new(f64::NAN, 0.0, 0.0), IDENTITY3)
+            .is_err());
         assert!(g.add_edge(0, 1, Se2::IDENTITY, IDENTITY3).is_ok());
     }
 }

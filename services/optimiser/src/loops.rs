@@ -159,7 +159,12 @@ struct Runs {
 impl Runs {
     /// Update with the distances `delta[j]` of frame `t` to frames `j = 0..delta.len()`, and
     /// return the (offset, run length, mean δ) of runs that yield a candidate now.
-    fn update(&mut self, t: usize, delta: &[f32], cfg: &LoopDetectorConfig) -> Vec<(usize, usize, f32)> {
+    fn update(
+        &mut self,
+        t: usize,
+        delta: &[f32],
+        cfg: &LoopDetectorConfig,
+    ) -> Vec<(usize, usize, f32)> {
         if self.len.len() < t + 1 {
             self.len.resize(t + 1, 0);
             self.sum.resize(t + 1, 0.0);
@@ -185,7 +190,7 @@ impl Runs {
                     let due = if cfg.emit_every == 0 {
                         extra == 0
                     } else {
-                        extra % cfg.emit_every == 0
+                        extra.is_multiple_of(cfg.emit_every)
                     };
                     if due {
                         fire.push((t - j, *l as usize, *s / *l as f32));
@@ -287,7 +292,11 @@ impl LoopDetector {
     /// A descriptor of the wrong length, or one with no direction (all zeros, NaN), is an
     /// error, but the frame is still recorded, as matching nothing, so that frame indices stay
     /// aligned with the caller's frames.
-    pub fn push(&mut self, stamp_ns: u64, descriptor: &[f32]) -> Result<Vec<LoopCandidate>, OptimiserError> {
+    pub fn push(
+        &mut self,
+        stamp_ns: u64,
+        descriptor: &[f32],
+    ) -> Result<Vec<LoopCandidate>, OptimiserError> {
         let d = self.cfg.dim;
         let t = self.stamps.len();
         let start = self.unit.len();
@@ -336,6 +345,27 @@ impl LoopDetector {
             .collect())
     }
 
+    /// Record a frame without comparing it with the history, e.g. to restore a saved history
+    /// after a restart. Its runs start empty. A bad descriptor is recorded as matching nothing.
+    pub fn preload(&mut self, stamp_ns: u64, descriptor: &[f32]) -> Result<(), OptimiserError> {
+        let d = self.cfg.dim;
+        let start = self.unit.len();
+        self.unit.resize(start + d, 0.0);
+        self.stamps.push(stamp_ns);
+        if descriptor.len() != d {
+            return Err(OptimiserError::Descriptor(format!(
+                "descriptor has {} elements, expected {d}",
+                descriptor.len()
+            )));
+        }
+        if !normalise(descriptor, &mut self.unit[start..]) {
+            return Err(OptimiserError::Descriptor(
+                "descriptor is zero or not finite".into(),
+            ));
+        }
+        Ok(())
+    }
+
     fn candidate(&self, t: usize, k: usize, l: usize, mean: f32) -> LoopCandidate {
         let d = self.cfg.dim;
         let run_start = t + 1 - l;
@@ -361,7 +391,10 @@ impl LoopDetector {
 
 /// The full similarity matrix δ(i, j), row-major n×n, for offline plots (seed 001 Fig. 4).
 /// Refused beyond `max_frames` rows, since it grows as n².
-pub fn similarity_matrix(descriptors: &[Vec<f32>], max_frames: usize) -> Result<Vec<f32>, OptimiserError> {
+pub fn similarity_matrix(
+    descriptors: &[Vec<f32>],
+    max_frames: usize,
+) -> Result<Vec<f32>, OptimiserError> {
     let n = descriptors.len();
     if n > max_frames {
         return Err(OptimiserError::Config(format!(
@@ -369,18 +402,24 @@ pub fn similarity_matrix(descriptors: &[Vec<f32>], max_frames: usize) -> Result<
         )));
     }
     let mut out = vec![0.0f32; n * n];
-    out.par_chunks_mut(n.max(1)).enumerate().for_each(|(i, row)| {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = cosine_distance(&descriptors[i], &descriptors[j]);
-        }
-    });
+    out.par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(i, row)| {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = cosine_distance(&descriptors[i], &descriptors[j]);
+            }
+        });
     Ok(out)
 }
 
 /// Scan a precomputed similarity matrix (row-major n×n) with the same run logic as the
 /// incremental detector: rows in order, each against the columns at least `min_gap` older.
 /// Stamps are the frame indices.
-pub fn detect_in_matrix(matrix: &[f32], n: usize, cfg: &LoopDetectorConfig) -> Result<Vec<LoopCandidate>, OptimiserError> {
+pub fn detect_in_matrix(
+    matrix: &[f32],
+    n: usize,
+    cfg: &LoopDetectorConfig,
+) -> Result<Vec<LoopCandidate>, OptimiserError> {
     cfg.validate()?;
     if matrix.len() != n * n {
         return Err(OptimiserError::Config(format!(
@@ -416,7 +455,11 @@ pub fn detect_in_matrix(matrix: &[f32], n: usize, cfg: &LoopDetectorConfig) -> R
 /// A naive detector with the same semantics, for the benchmark's baseline: it computes every
 /// cosine from scratch (norms included, in f64) and re-walks each sub-diagonal back from the
 /// newest frame to measure its run, so it costs O(N·d + N·L) per frame.
-pub fn naive_runs(history: &[Vec<f32>], query: &[f32], cfg: &LoopDetectorConfig) -> Vec<(usize, usize)> {
+pub fn naive_runs(
+    history: &[Vec<f32>],
+    query: &[f32],
+    cfg: &LoopDetectorConfig,
+) -> Vec<(usize, usize)> {
     let t = history.len();
     let mut out = Vec::new();
     for j in 0..(t + 1).saturating_sub(cfg.min_gap) {

@@ -114,14 +114,21 @@ impl Optimiser {
     /// It is the gauge: held fixed.
     pub fn start(&mut self, stamp_ns: u64, pose: Se2) -> Result<usize, OptimiserError> {
         if !self.stamps.is_empty() {
-            return Err(OptimiserError::Odometry("the graph has already started".into()));
+            return Err(OptimiserError::Odometry(
+                "the graph has already started".into(),
+            ));
         }
         let v = self.push_vertex(stamp_ns, pose, pose)?;
         self.graph.vertices[v].fixed = true;
         Ok(v)
     }
 
-    fn push_vertex(&mut self, stamp_ns: u64, estimate: Se2, odom: Se2) -> Result<usize, OptimiserError> {
+    fn push_vertex(
+        &mut self,
+        stamp_ns: u64,
+        estimate: Se2,
+        odom: Se2,
+    ) -> Result<usize, OptimiserError> {
         if self.by_stamp.contains_key(&stamp_ns) {
             return Err(OptimiserError::Odometry(format!(
                 "a pose at stamp {stamp_ns} ns already exists"
@@ -300,7 +307,10 @@ impl Optimiser {
     /// The newest pose of the current estimate.
     pub fn latest(&self) -> Option<PoseStamped> {
         let last = self.stamps.len().checked_sub(1)?;
-        Some(pose_stamped(self.stamps[last], &self.graph.vertices[last].pose))
+        Some(pose_stamped(
+            self.stamps[last],
+            &self.graph.vertices[last].pose,
+        ))
     }
 
     /// The current estimate as TUM poses (z = 0), for `trajectory.tum`.

@@ -3,6 +3,9 @@
 //! edges, so it is built once per solve and its symbolic Cholesky factorisation (fill-reducing
 //! AMD ordering, elimination tree, supernodes) is reused by every iteration.
 
+// 3x3 matrix arithmetic reads best with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use std::time::Instant;
 
 use egoradar_types::frames::Se2;
@@ -68,12 +71,14 @@ impl RobustKernel {
                 (d2 * a.ln(), 1.0 / a)
             }
             RobustKernel::Dcs => {
-                let scale = 2.0 * width / (width + e2);
-                if scale >= 1.0 {
+                if e2 <= width {
                     (e2, 1.0)
                 } else {
-                    let w = scale * scale;
-                    (w * e2, w)
+                    let s = 2.0 * width / (width + e2);
+                    // The cost whose derivative is the DCS weight s²: 3Φ − 4Φ²/(Φ+χ²), bounded
+                    // by 3Φ. (g2o reports s²χ², which falls as the error grows and would
+                    // mislead LM's gain ratio.)
+                    (3.0 * width - 4.0 * width * width / (width + e2), s * s)
                 }
             }
         }
@@ -97,6 +102,12 @@ pub struct SolverOptions {
     pub lm_tau: f64,
     /// Threads for the factorisation: 1 sequential, 0 all of rayon's.
     pub threads: usize,
+    /// Graduated kernel for DCS and Cauchy: start the width at the median edge χ² (when that
+    /// is larger) and halve it each iteration down to `kernel_width`. Far from the solution
+    /// (odometry drift of metres) a redescending kernel sees every loop as an outlier and
+    /// would never close one; a false loop is still a minority that stands out once the
+    /// true loops have pulled the graph together.
+    pub kernel_annealing: bool,
 }
 
 impl Default for SolverOptions {
@@ -107,10 +118,11 @@ impl Default for SolverOptions {
             // χ² of a 3-DoF inlier is below 11.3 with 99 % probability.
             kernel_width: 10.0,
             max_iterations: 100,
-            relative_tolerance: 1e-9,
+            relative_tolerance: 1e-6,
             step_tolerance: 1e-10,
             lm_tau: 1e-5,
             threads: 1,
+            kernel_annealing: true,
         }
     }
 }
@@ -282,16 +294,35 @@ fn scale3(m: &Mat3, w: f64) -> Mat3 {
 }
 
 /// (raw χ², robust cost) of the graph at `poses`.
-fn costs(graph: &PoseGraph, poses: &[Se2], opts: &SolverOptions) -> (f64, f64) {
+fn costs(graph: &PoseGraph, poses: &[Se2], opts: &SolverOptions, width: f64) -> (f64, f64) {
     let mut chi2 = 0.0;
     let mut robust = 0.0;
     for e in &graph.edges {
         let r = edge_error(&poses[e.from], &poses[e.to], &e.measurement);
         let e2 = quad(&e.information, &r);
         chi2 += e2;
-        robust += opts.kernel.robustify(e2, opts.kernel_width).0;
+        robust += opts.kernel.robustify(e2, width).0;
     }
     (chi2, robust)
+}
+
+/// The median over edges of χ²_e (0 without edges).
+fn median_chi2(graph: &PoseGraph, poses: &[Se2]) -> f64 {
+    let mut e2: Vec<f64> = graph
+        .edges
+        .iter()
+        .map(|e| {
+            quad(
+                &e.information,
+                &edge_error(&poses[e.from], &poses[e.to], &e.measurement),
+            )
+        })
+        .collect();
+    if e2.is_empty() {
+        return 0.0;
+    }
+    let mid = e2.len() / 2;
+    *e2.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// Fill H (upper CSC values) and b = Σ Jᵀ w Ω e at `poses`.
@@ -300,6 +331,7 @@ fn linearise(
     st: &Structure,
     poses: &[Se2],
     opts: &SolverOptions,
+    width: f64,
     values: &mut [f64],
     b: &mut [f64],
 ) {
@@ -312,7 +344,7 @@ fn linearise(
         }
         let (r, ja, jb) = edge_error_jacobians(&poses[e.from], &poses[e.to], &e.measurement);
         let e2 = quad(&e.information, &r);
-        let (_, w) = opts.kernel.robustify(e2, opts.kernel_width);
+        let (_, w) = opts.kernel.robustify(e2, width);
         let om = scale3(&e.information, w);
         let om_e = mv(&om, &r);
         if let Some(bi) = bi {
@@ -339,6 +371,41 @@ fn linearise(
     }
 }
 
+/// A fill-reducing ordering of the 3x3 blocks (AMD on the vertex graph, a ninth of the
+/// scalar pattern), expanded to scalars: it keeps each pose's three unknowns together, which
+/// the supernodal factorisation likes, and is cheaper to compute than scalar AMD.
+fn block_amd(st: &Structure) -> Result<(Vec<usize>, Vec<usize>), OptimiserError> {
+    use faer::sparse::linalg::amd;
+    let nb = st.nb;
+    let mut col_ptr = Vec::with_capacity(nb + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0);
+    for (bj, rows) in st.above.iter().enumerate() {
+        row_idx.extend_from_slice(rows);
+        row_idx.push(bj);
+        col_ptr.push(row_idx.len());
+    }
+    let sym = SymbolicSparseColMatRef::new_checked(nb, nb, &col_ptr, None, &row_idx);
+    let mut fwd_b = vec![0usize; nb];
+    let mut inv_b = vec![0usize; nb];
+    let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(nb, row_idx.len()))
+        .map_err(|e| OptimiserError::Solver(format!("ordering workspace: {e:?}")))?;
+    amd::order(
+        &mut fwd_b,
+        &mut inv_b,
+        sym,
+        amd::Control::default(),
+        MemStack::new(&mut mem),
+    )
+    .map_err(|e| OptimiserError::Solver(format!("ordering: {e:?}")))?;
+    let expand = |p: &[usize]| -> Vec<usize> {
+        p.iter()
+            .flat_map(|&b| [3 * b, 3 * b + 1, 3 * b + 2])
+            .collect()
+    };
+    Ok((expand(&fwd_b), expand(&inv_b)))
+}
+
 /// The linear solver: the symbolic factorisation made once, numeric ones per iteration.
 struct Cholesky {
     symbolic: SymbolicCholesky<usize>,
@@ -351,10 +418,12 @@ impl Cholesky {
     fn new(st: &Structure, par: Par) -> Result<Self, OptimiserError> {
         let n = st.n();
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &st.col_ptr, None, &st.row_idx);
+        let (fwd, inv) = block_amd(st)?;
+        let perm = faer::perm::PermRef::new_checked(&fwd, &inv, n);
         let symbolic = factorize_symbolic_cholesky(
             sym,
             Side::Upper,
-            SymmetricOrdering::Amd,
+            SymmetricOrdering::Custom(perm),
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| OptimiserError::Solver(format!("symbolic factorisation: {e:?}")))?;
@@ -472,7 +541,10 @@ fn apply(st: &Structure, poses: &[Se2], dx: &[f64], out: &mut [Se2]) {
 }
 
 /// Optimise the graph's poses in place.
-pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveReport, OptimiserError> {
+pub fn optimise(
+    graph: &mut PoseGraph,
+    opts: &SolverOptions,
+) -> Result<SolveReport, OptimiserError> {
     let start = Instant::now();
     if !(opts.kernel_width.is_finite() && opts.kernel_width > 0.0)
         && opts.kernel != RobustKernel::None
@@ -489,7 +561,7 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
     }
     let st = Structure::build(graph, &held);
     let mut poses = graph.poses();
-    let (chi0, cost0) = costs(graph, &poses, opts);
+    let (chi0, cost0) = costs(graph, &poses, opts, opts.kernel_width);
     let mut report = SolveReport {
         initial_chi2: chi0,
         final_chi2: chi0,
@@ -524,12 +596,21 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
     let mut b = vec![0.0; n];
     let mut dx = vec![0.0; n];
     let mut trial = poses.clone();
-    let mut cost = cost0;
+    // The annealed width, in the kernel's own units (Φ for DCS, δ for Cauchy).
+    let mut width = opts.kernel_width;
+    if opts.kernel_annealing && matches!(opts.kernel, RobustKernel::Dcs | RobustKernel::Cauchy) {
+        let median = median_chi2(graph, &poses);
+        width = match opts.kernel {
+            RobustKernel::Dcs => width.max(median),
+            _ => width.max(median.sqrt()),
+        };
+    }
+    let mut cost = costs(graph, &poses, opts, width).1;
     let mut lambda = 0.0;
     let mut nu = 2.0;
 
     while report.iterations < opts.max_iterations {
-        linearise(graph, &st, &poses, opts, &mut h, &mut b);
+        linearise(graph, &st, &poses, opts, width, &mut h, &mut b);
         report.iterations += 1;
         let mut accepted = None;
         match opts.algorithm {
@@ -544,7 +625,7 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
                     ));
                 }
                 apply(&st, &poses, &dx, &mut trial);
-                let (_, c) = costs(graph, &trial, opts);
+                let (_, c) = costs(graph, &trial, opts, width);
                 // A full GN step that raises the cost is refused: GN has no way to recover.
                 if c.is_finite() && c <= cost * (1.0 + 1e-12) {
                     accepted = Some(c);
@@ -552,9 +633,7 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
             }
             Algorithm::LevenbergMarquardt => {
                 if report.iterations == 1 {
-                    let max_diag = (0..n)
-                        .map(|c| h[st.diag_index(c)])
-                        .fold(0.0f64, f64::max);
+                    let max_diag = (0..n).map(|c| h[st.diag_index(c)]).fold(0.0f64, f64::max);
                     lambda = opts.lm_tau * max_diag.max(1e-12);
                 }
                 // Up to 10 damping increases per linearisation, as g2o does.
@@ -572,12 +651,8 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
                         continue;
                     }
                     apply(&st, &poses, &dx, &mut trial);
-                    let (_, c) = costs(graph, &trial, opts);
-                    let predicted: f64 = dx
-                        .iter()
-                        .zip(&b)
-                        .map(|(d, g)| d * (lambda * d - g))
-                        .sum();
+                    let (_, c) = costs(graph, &trial, opts, width);
+                    let predicted: f64 = dx.iter().zip(&b).map(|(d, g)| d * (lambda * d - g)).sum();
                     let rho = (cost - c) / predicted.max(f64::MIN_POSITIVE);
                     if c.is_finite() && c <= cost && rho > 0.0 {
                         lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
@@ -593,7 +668,14 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
                 }
             }
         }
+        let annealing = width > opts.kernel_width;
         let Some(new_cost) = accepted else {
+            if annealing {
+                // At the minimum for this width: narrow the kernel and go on.
+                width = (width * 0.5).max(opts.kernel_width);
+                cost = costs(graph, &poses, opts, width).1;
+                continue;
+            }
             // No step lowers the cost: we are at a (local) minimum to machine precision.
             report.converged = true;
             break;
@@ -602,6 +684,15 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
         std::mem::swap(&mut poses, &mut trial);
         let decrease = cost - new_cost;
         cost = new_cost;
+        if annealing {
+            // Halve the width, or drop it at once to the median χ² once the graph has come
+            // together (the median edge is an inlier).
+            width = (width * 0.5)
+                .min(median_chi2(graph, &poses))
+                .max(opts.kernel_width);
+            cost = costs(graph, &poses, opts, width).1;
+            continue;
+        }
         if decrease <= opts.relative_tolerance * cost.max(f64::MIN_POSITIVE)
             || step < opts.step_tolerance
             || cost == 0.0
@@ -613,7 +704,7 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
     for (v, p) in graph.vertices.iter_mut().zip(&poses) {
         v.pose = *p;
     }
-    let (chi, c) = costs(graph, &poses, opts);
+    let (chi, c) = costs(graph, &poses, opts, opts.kernel_width);
     report.final_chi2 = chi;
     report.final_robust_cost = c;
     report.elapsed_s = start.elapsed().as_secs_f64();
@@ -622,7 +713,10 @@ pub fn optimise(graph: &mut PoseGraph, opts: &SolverOptions) -> Result<SolveRepo
 
 /// One Gauss–Newton step solved with a dense Cholesky factorisation of the same H: the
 /// baseline the benchmark compares the sparse solver with. Returns the update.
-pub fn dense_gauss_newton_step(graph: &PoseGraph, opts: &SolverOptions) -> Result<Vec<f64>, OptimiserError> {
+pub fn dense_gauss_newton_step(
+    graph: &PoseGraph,
+    opts: &SolverOptions,
+) -> Result<Vec<f64>, OptimiserError> {
     use faer::linalg::solvers::{Llt, Solve};
     let mut warnings = Vec::new();
     let held = held_vertices(graph, &mut warnings);
@@ -630,7 +724,15 @@ pub fn dense_gauss_newton_step(graph: &PoseGraph, opts: &SolverOptions) -> Resul
     let n = st.n();
     let mut h = vec![0.0; st.row_idx.len()];
     let mut b = vec![0.0; n];
-    linearise(graph, &st, &graph.poses(), opts, &mut h, &mut b);
+    linearise(
+        graph,
+        &st,
+        &graph.poses(),
+        opts,
+        opts.kernel_width,
+        &mut h,
+        &mut b,
+    );
     let mut dense = faer::Mat::<f64>::zeros(n, n);
     for c in 0..n {
         for k in st.col_ptr[c]..st.col_ptr[c + 1] {

@@ -132,7 +132,13 @@ pub fn manhattan(cfg: &ManhattanConfig) -> Synthetic {
             *acc += t;
             Some(*acc)
         })))
-        .map(|(&(x, y), hsum)| Se2::new(x as f64, y as f64, hsum as f64 * std::f64::consts::FRAC_PI_2))
+        .map(|(&(x, y), hsum)| {
+            Se2::new(
+                x as f64,
+                y as f64,
+                hsum as f64 * std::f64::consts::FRAC_PI_2,
+            )
+        })
         .collect();
 
     let mut graph = PoseGraph::new();

@@ -26,7 +26,11 @@ fn max_error(poses: &[Se2], truth: &[Se2]) -> f64 {
 fn square_truth() -> Vec<Se2> {
     let mut poses = vec![Se2::IDENTITY];
     for i in 1..=16 {
-        let turn = if i % 4 == 0 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+        let turn = if i % 4 == 0 {
+            std::f64::consts::FRAC_PI_2
+        } else {
+            0.0
+        };
         let last = poses[poses.len() - 1];
         poses.push(last.compose(&Se2::new(1.0, 0.0, turn)));
     }
@@ -55,7 +59,8 @@ fn drifted_square() -> (PoseGraph, Vec<Se2>) {
     // Strong loop closure: the last pose is where the first was.
     let strong = [[1e4, 0.0, 0.0], [0.0, 1e4, 0.0], [0.0, 0.0, 1e4]];
     let n = truth.len() - 1;
-    g.add_edge(0, n, truth[0].between(&truth[n]), strong).unwrap();
+    g.add_edge(0, n, truth[0].between(&truth[n]), strong)
+        .unwrap();
     (g, truth)
 }
 
@@ -63,12 +68,19 @@ fn drifted_square() -> (PoseGraph, Vec<Se2>) {
 fn square_with_drift_closes_near_the_truth() {
     let (mut g, truth) = drifted_square();
     let before = max_error(&g.poses(), &truth);
-    let r = optimise(&mut g, &opts(Algorithm::LevenbergMarquardt, RobustKernel::None)).unwrap();
+    let r = optimise(
+        &mut g,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+    )
+    .unwrap();
     let after = max_error(&g.poses(), &truth);
     assert!(r.converged, "{r:?}");
     assert!(r.final_chi2 < r.initial_chi2 * 0.05, "{r:?}");
     assert!(before > 1.0, "drift should be visible, got {before}");
-    assert!(after < 0.35, "max error after closure {after} (before {before})");
+    assert!(
+        after < 0.35,
+        "max error after closure {after} (before {before})"
+    );
     let end = g.vertices[16].pose;
     assert!((end.x.powi(2) + end.y.powi(2)).sqrt() < 1e-2 && wrap_angle(end.yaw).abs() < 1e-2);
 }
@@ -84,7 +96,11 @@ fn gauss_newton_and_lm_agree_on_a_well_conditioned_problem() {
     let mut a = s.graph.clone();
     let mut b = s.graph.clone();
     let ra = optimise(&mut a, &opts(Algorithm::GaussNewton, RobustKernel::None)).unwrap();
-    let rb = optimise(&mut b, &opts(Algorithm::LevenbergMarquardt, RobustKernel::None)).unwrap();
+    let rb = optimise(
+        &mut b,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+    )
+    .unwrap();
     assert!(ra.converged && rb.converged, "{ra:?}\n{rb:?}");
     assert!(
         (ra.final_chi2 - rb.final_chi2).abs() <= 1e-6 * ra.final_chi2.max(1.0),
@@ -96,7 +112,11 @@ fn gauss_newton_and_lm_agree_on_a_well_conditioned_problem() {
     assert!(max_error(&a.poses(), &s.truth) < 0.5);
     // The right minimum: near the truth, χ² near its expectation (3 per edge).
     let expect = 3.0 * s.graph.edges.len() as f64;
-    assert!(ra.final_chi2 < 2.0 * expect, "{} vs ~{expect}", ra.final_chi2);
+    assert!(
+        ra.final_chi2 < 2.0 * expect,
+        "{} vs ~{expect}",
+        ra.final_chi2
+    );
 }
 
 #[test]
@@ -117,7 +137,11 @@ fn result_is_invariant_to_a_global_rotation() {
     let ra = optimise(&mut a, &o).unwrap();
     let rb = optimise(&mut b, &o).unwrap();
     assert!((ra.final_chi2 - rb.final_chi2).abs() < 1e-6 * ra.final_chi2.max(1.0));
-    let back: Vec<Se2> = b.vertices.iter().map(|v| rot.inverse().compose(&v.pose)).collect();
+    let back: Vec<Se2> = b
+        .vertices
+        .iter()
+        .map(|v| rot.inverse().compose(&v.pose))
+        .collect();
     assert!(max_error(&a.poses(), &back) < 1e-6);
 }
 
@@ -140,16 +164,24 @@ fn corridor_with_false_loop() -> (PoseGraph, Vec<Se2>) {
     }
     g.fix(0).unwrap();
     for i in 1..truth.len() {
-        g.add_edge(i - 1, i, truth[i - 1].between(&truth[i]), SEED001_INFORMATION).unwrap();
+        g.add_edge(
+            i - 1,
+            i,
+            truth[i - 1].between(&truth[i]),
+            SEED001_INFORMATION,
+        )
+        .unwrap();
     }
     let last = truth.len() - 1;
     for k in [3usize, 8, 13, 18] {
         // Frame on the way back at the same x as frame k on the way out.
         let back = last - k;
-        g.add_edge(k, back, truth[k].between(&truth[back]), SEED001_INFORMATION).unwrap();
+        g.add_edge(k, back, truth[k].between(&truth[back]), SEED001_INFORMATION)
+            .unwrap();
     }
     // False: "frame n_leg (the far end) is frame 0 (the start)".
-    g.add_edge(0, n_leg, Se2::new(0.0, 0.0, 0.0), SEED001_INFORMATION).unwrap();
+    g.add_edge(0, n_leg, Se2::new(0.0, 0.0, 0.0), SEED001_INFORMATION)
+        .unwrap();
     (g, truth)
 }
 
@@ -158,12 +190,23 @@ fn a_false_loop_does_not_collapse_the_trajectory_with_the_robust_kernel() {
     let (g, truth) = corridor_with_false_loop();
     let mut robust = g.clone();
     let mut plain = g.clone();
-    let r = optimise(&mut robust, &opts(Algorithm::LevenbergMarquardt, RobustKernel::Dcs)).unwrap();
-    optimise(&mut plain, &opts(Algorithm::LevenbergMarquardt, RobustKernel::None)).unwrap();
+    let r = optimise(
+        &mut robust,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::Dcs),
+    )
+    .unwrap();
+    optimise(
+        &mut plain,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+    )
+    .unwrap();
     let e_robust = max_error(&robust.poses(), &truth);
     let e_plain = max_error(&plain.poses(), &truth);
     assert!(e_robust < 0.2, "robust max error {e_robust} ({r:?})");
-    assert!(e_plain > 3.0, "without a kernel the false loop should distort, got {e_plain}");
+    assert!(
+        e_plain > 3.0,
+        "without a kernel the false loop should distort, got {e_plain}"
+    );
     // The far end stays far from the start.
     assert!(robust.vertices[20].pose.x > 19.0);
 }
@@ -174,7 +217,11 @@ fn a_false_loop_does_not_collapse_the_trajectory_with_the_robust_kernel() {
 fn cauchy_limits_the_false_loop_and_huber_does_not() {
     let (g, truth) = corridor_with_false_loop();
     let (mut plain, mut huber, mut cauchy) = (g.clone(), g.clone(), g.clone());
-    optimise(&mut plain, &opts(Algorithm::LevenbergMarquardt, RobustKernel::None)).unwrap();
+    optimise(
+        &mut plain,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+    )
+    .unwrap();
     let mut o = opts(Algorithm::LevenbergMarquardt, RobustKernel::Huber);
     o.kernel_width = 1.0;
     optimise(&mut huber, &o).unwrap();
@@ -193,7 +240,8 @@ fn gauge_is_chosen_and_unconnected_vertices_are_held() {
     g.add_vertex(10, Se2::new(0.0, 0.0, 0.0)).unwrap();
     g.add_vertex(11, Se2::new(0.5, 0.1, 0.0)).unwrap();
     g.add_vertex(12, Se2::new(7.0, 7.0, 1.0)).unwrap();
-    g.add_edge(0, 1, Se2::new(1.0, 0.0, 0.0), IDENTITY3).unwrap();
+    g.add_edge(0, 1, Se2::new(1.0, 0.0, 0.0), IDENTITY3)
+        .unwrap();
     let r = optimise(&mut g, &SolverOptions::default()).unwrap();
     assert_eq!(r.held_vertices, 2);
     assert_eq!(r.warnings.len(), 2, "{:?}", r.warnings);
@@ -208,14 +256,20 @@ fn empty_and_edgeless_graphs_are_fine() {
     let r = optimise(&mut g, &SolverOptions::default()).unwrap();
     assert_eq!((r.iterations, r.initial_chi2, r.final_chi2), (0, 0.0, 0.0));
     g.add_vertex(0, Se2::IDENTITY).unwrap();
-    assert!(optimise(&mut g, &SolverOptions::default()).unwrap().converged);
+    assert!(
+        optimise(&mut g, &SolverOptions::default())
+            .unwrap()
+            .converged
+    );
 }
 
 #[test]
 fn bad_options_are_refused() {
     let (mut g, _) = drifted_square();
-    let mut o = SolverOptions::default();
-    o.kernel_width = -1.0;
+    let o = SolverOptions {
+        kernel_width: -1.0,
+        ..SolverOptions::default()
+    };
     assert!(optimise(&mut g, &o).is_err());
 }
 
@@ -230,6 +284,10 @@ fn gauss_newton_reports_degenerate_information_instead_of_panicking() {
     g.add_edge(0, 1, Se2::new(1.0, 0.0, 0.0), info).unwrap();
     assert!(optimise(&mut g, &opts(Algorithm::GaussNewton, RobustKernel::None)).is_err());
     // LM's damping copes.
-    let r = optimise(&mut g, &opts(Algorithm::LevenbergMarquardt, RobustKernel::None)).unwrap();
+    let r = optimise(
+        &mut g,
+        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+    )
+    .unwrap();
     assert!(r.final_chi2 < 1e-6, "{r:?}");
 }
