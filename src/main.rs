@@ -1,6 +1,7 @@
 //! `egoradar`: the one user-facing executable. Runs launch files, hosts every service as a
 //! subcommand (`egoradar service <name>`, each its own process), and the topic tools.
 
+mod eval_cmd;
 mod launch_cmd;
 mod posegraph_cmd;
 mod services;
@@ -45,6 +46,24 @@ enum Command {
         /// The service's configuration section as TOML
         #[arg(long)]
         config: PathBuf,
+    },
+    /// Trajectory metrics with evo's definitions (ATE, yaw ATE, RPE, drift) and plots.
+    Eval {
+        /// Reference trajectory (TUM)
+        #[arg(long)]
+        gt: PathBuf,
+        /// Estimated trajectory (TUM)
+        #[arg(long)]
+        est: PathBuf,
+        /// Print metrics.json to stdout
+        #[arg(long)]
+        json: bool,
+        /// Write metrics.json, trajectory.png and errors.png into this directory
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        /// Largest time difference of associated poses, s (evo's --t_max_diff)
+        #[arg(long, default_value_t = 0.01)]
+        t_max_diff: f64,
     },
     /// SE(2) pose graphs in g2o format.
     Posegraph {
@@ -139,6 +158,13 @@ fn run(cli: Cli) -> Result<()> {
             domain,
         } => launch_cmd::launch(&file, run_dir, &set, domain),
         Command::Service { name, config } => services::run(&name, &config),
+        Command::Eval {
+            gt,
+            est,
+            json,
+            plots,
+            t_max_diff,
+        } => eval_cmd::eval(&gt, &est, json, plots.as_deref(), t_max_diff),
         Command::Posegraph {
             command:
                 PosegraphCommand::Optimize {

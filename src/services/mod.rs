@@ -3,7 +3,10 @@
 
 mod capture;
 mod dsp;
+mod evaluator;
+mod matcher;
 mod recorder;
+mod tracker;
 
 use anyhow::{bail, Context, Result};
 use egoradar_node::{ProcessContext, TopicSubscriber};
@@ -15,7 +18,14 @@ use std::cell::RefCell;
 use std::path::Path;
 
 /// Services this executable can run; launch files may name only these.
-pub const KNOWN_SERVICES: &[&str] = &["capture", "dsp", "recorder"];
+pub const KNOWN_SERVICES: &[&str] = &[
+    "capture",
+    "dsp",
+    "tracker",
+    "matcher",
+    "evaluator",
+    "recorder",
+];
 
 pub fn run(name: &str, config: &Path) -> Result<()> {
     let text = std::fs::read_to_string(config)
@@ -25,6 +35,9 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
     match name {
         "capture" => capture::run(capture::parse(table)?),
         "dsp" => dsp::run(dsp::parse(table)?),
+        "tracker" => tracker::run(tracker::parse(table)?),
+        "matcher" => matcher::run(matcher::parse(table)?),
+        "evaluator" => evaluator::run(evaluator::parse(table)?),
         "recorder" => recorder::run(recorder::parse(table)?),
         other => bail!(
             "unknown service `{other}` (known: {})",
@@ -39,12 +52,36 @@ pub fn validate(name: &str, section: &toml::Table) -> Result<()> {
     match name {
         "capture" => capture::parse(section.clone()).map(drop),
         "dsp" => dsp::parse(section.clone()).map(drop),
+        "tracker" => tracker::parse(section.clone()).map(drop),
+        "matcher" => matcher::parse(section.clone()).map(drop),
+        "evaluator" => evaluator::parse(section.clone()).map(drop),
         "recorder" => recorder::parse(section.clone()).map(drop),
         other => bail!(
             "unknown service `{other}` (known: {})",
             KNOWN_SERVICES.join(", ")
         ),
     }
+}
+
+/// `base` with the keys of `overrides` laid over it (tables merge key by key), e.g. defaults
+/// derived from the radar under a launch file's section.
+pub fn overlay<T: serde::Serialize + serde::de::DeserializeOwned>(
+    base: &T,
+    overrides: &toml::Table,
+) -> Result<T> {
+    fn merge(into: &mut toml::Table, from: &toml::Table) {
+        for (k, v) in from {
+            match (into.get_mut(k), v) {
+                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                _ => {
+                    into.insert(k.clone(), v.clone());
+                }
+            }
+        }
+    }
+    let mut table = toml::Table::try_from(base).context("serialising defaults")?;
+    merge(&mut table, overrides);
+    Ok(table.try_into()?)
 }
 
 /// Take an optional string key out of a configuration table.

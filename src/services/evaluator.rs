@@ -1,0 +1,120 @@
+//! evaluator: collects the ground truth and the estimated trajectory as they stream by and,
+//! when both have ended, writes `metrics.json` and the plots into the run directory.
+
+use anyhow::{anyhow, Context, Result};
+use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
+use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber};
+use egoradar_types::frames::TumPose;
+use egoradar_types::msg::FRAME_MAP;
+use egoradar_types::topics::{GroundTruth, Trajectory};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+pub struct Settings {
+    options: EvalOptions,
+    title: Option<String>,
+}
+
+pub fn parse(mut section: toml::Table) -> Result<Settings> {
+    let title = super::take_string(&mut section, "title")?;
+    let options: EvalOptions = section.try_into().context("evaluator configuration")?;
+    Ok(Settings { options, title })
+}
+
+pub fn run(settings: Settings) -> Result<()> {
+    let ctx = ProcessContext::from_env("evaluator")?;
+    let node = ctx.domain.node(&ctx.process)?;
+    let gt_sub = TopicSubscriber::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing)?;
+    let traj_sub = TopicSubscriber::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing)?;
+    let mut health = HealthReporter::new(&node, &ctx)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
+    let _g1 = waitset
+        .attach_notification(gt_sub.listener())
+        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let _g2 = waitset
+        .attach_notification(traj_sub.listener())
+        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    ctx.mark_ready()?;
+
+    let mut gt = Vec::new();
+    // Keyed by stamp: a `map` trajectory republishes earlier poses after each loop closure,
+    // and the newest value of each pose is the estimate.
+    let mut est: BTreeMap<u64, TumPose> = BTreeMap::new();
+    loop {
+        let run = waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_secs(1),
+            )
+            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        gt_sub.drain(|_, poses| {
+            gt.extend(poses.iter().map(|g| TumPose {
+                stamp_ns: g.stamp_ns,
+                x: g.x_m,
+                y: g.y_m,
+                z: g.z_m,
+                yaw: g.yaw_rad,
+            }));
+            Ok(())
+        })?;
+        traj_sub.drain(|h, poses| {
+            if h.frame == FRAME_MAP {
+                // The optimiser's newest full trajectory replaces everything before it.
+                if h.first_index == 0 && !poses.is_empty() {
+                    est.clear();
+                }
+            }
+            for p in poses {
+                est.insert(
+                    p.stamp_ns,
+                    TumPose {
+                        stamp_ns: p.stamp_ns,
+                        x: p.x_m,
+                        y: p.y_m,
+                        z: 0.0,
+                        yaw: p.yaw_rad,
+                    },
+                );
+            }
+            Ok(())
+        })?;
+        health.tick(&[&gt_sub, &traj_sub], &[])?;
+        if matches!(
+            run,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            return Ok(());
+        }
+        if gt_sub.finished() && traj_sub.finished() {
+            break;
+        }
+    }
+    let est: Vec<TumPose> = est.into_values().collect();
+    let mut evaluation =
+        evaluate_detailed(&gt, &est, &settings.options).context("evaluating the run")?;
+    // A ground-truth frame without an estimate is a frame lost somewhere in the pipeline.
+    evaluation.metrics.frames_dropped = gt.len().saturating_sub(evaluation.metrics.frames) as u64;
+    let title = settings.title.unwrap_or_else(|| {
+        ctx.run_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    });
+    let report = write_report(&ctx.run_dir, &evaluation, &title)?;
+    let m = &evaluation.metrics;
+    tracing::info!(
+        "{} frames: ATE mean {:.4} m, max {:.4} m, rmse {:.4} m; yaw rmse {:.3} deg -> {}",
+        m.frames,
+        m.ate_mean_m,
+        m.ate_max_m,
+        m.ate_rmse_m,
+        m.ate_yaw_rmse_deg,
+        report.metrics_json.display()
+    );
+    health.report(&[&gt_sub, &traj_sub], &[])?;
+    Ok(())
+}
