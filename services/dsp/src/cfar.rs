@@ -166,16 +166,15 @@ impl Cfar2d {
         if rows == 0 || cols == 0 {
             return Err(DspError::config("cfar", "the map is empty"));
         }
-        let dims = [rows, cols];
-        for axis in 0..2 {
+        for (axis, dim) in [rows, cols].into_iter().enumerate() {
             let reach = params.guard[axis] + params.train[axis];
-            if params.edge[axis] == Edge::Wrap && 2 * reach + 1 > dims[axis] {
+            if params.edge[axis] == Edge::Wrap && 2 * reach + 1 > dim {
                 return Err(DspError::config(
                     "cfar.train",
                     format!(
                         "a wrapping window of {} cells does not fit axis {axis} of {} cells",
                         2 * reach + 1,
-                        dims[axis]
+                        dim
                     ),
                 ));
             }
@@ -330,6 +329,98 @@ impl Cfar2d {
         let g_rows = clip(0, r, -gr, gr, self.rows);
         let g_cols = clip(1, c, -gc, gc, self.cols);
         box_rows * box_cols - g_rows * g_cols
+    }
+
+    /// Length of the summed-area table `build_integral` fills: `(rows + 1) × (cols + 1)`.
+    pub fn integral_len(&self) -> usize {
+        (self.rows + 1) * (self.cols + 1)
+    }
+
+    /// Summed-area table of `map` (f64, so differences of large prefix sums stay exact to
+    /// ~1e-12 of the frame's total), for O(1) CA window sums.
+    pub fn build_integral(&self, map: &[f32], table: &mut [f64]) {
+        let w = self.cols + 1;
+        table[..w].iter_mut().for_each(|v| *v = 0.0);
+        for r in 0..self.rows {
+            let mut acc = 0.0f64;
+            table[(r + 1) * w] = 0.0;
+            for c in 0..self.cols {
+                acc += map[r * self.cols + c] as f64;
+                table[(r + 1) * w + c + 1] = table[r * w + c + 1] + acc;
+            }
+        }
+    }
+
+    /// Up to two in-map intervals of the unwrapped inclusive range [lo, hi] along `axis`.
+    #[inline]
+    fn intervals(&self, axis: usize, lo: isize, hi: isize) -> [(usize, usize); 2] {
+        let dim = if axis == 0 { self.rows } else { self.cols } as isize;
+        const NONE: (usize, usize) = (1, 0);
+        match self.params.edge[axis] {
+            Edge::Wrap => {
+                let lo_w = lo.rem_euclid(dim);
+                let len = hi - lo + 1;
+                if lo_w + len <= dim {
+                    [(lo_w as usize, (lo_w + len - 1) as usize), NONE]
+                } else {
+                    [
+                        (lo_w as usize, (dim - 1) as usize),
+                        (0, (lo_w + len - dim - 1) as usize),
+                    ]
+                }
+            }
+            Edge::Shrink | Edge::Skip => {
+                let (lo, hi) = (lo.max(0), hi.min(dim - 1));
+                if lo <= hi {
+                    [(lo as usize, hi as usize), NONE]
+                } else {
+                    [NONE, NONE]
+                }
+            }
+        }
+    }
+
+    #[inline]
+    fn rect_sum(&self, table: &[f64], r: usize, c: usize, hr: usize, hc: usize) -> f64 {
+        let w = self.cols + 1;
+        let (r, c, hr, hc) = (r as isize, c as isize, hr as isize, hc as isize);
+        let mut sum = 0.0;
+        for (r0, r1) in self.intervals(0, r - hr, r + hr) {
+            if r0 > r1 {
+                continue;
+            }
+            for (c0, c1) in self.intervals(1, c - hc, c + hc) {
+                if c0 > c1 {
+                    continue;
+                }
+                sum += table[(r1 + 1) * w + c1 + 1]
+                    - table[r0 * w + c1 + 1]
+                    - table[(r1 + 1) * w + c0]
+                    + table[r0 * w + c0];
+            }
+        }
+        sum
+    }
+
+    /// Is cell (r, c) above its threshold? As [`Self::is_detection`], but a CA window is
+    /// summed from the table of [`Self::build_integral`] in constant time.
+    #[inline]
+    pub fn is_detection_with(&self, map: &[f32], table: &[f64], r: usize, c: usize) -> bool {
+        if self.params.kind == CfarKind::Os || table.len() != self.integral_len() {
+            return self.is_detection(map, r, c);
+        }
+        if !self.tested(r, c) {
+            return false;
+        }
+        let x = map[r * self.cols + c];
+        let n = self.window_len(r, c);
+        let scale = self.scale[n];
+        if !scale.is_finite() || !x.is_finite() || x <= 0.0 {
+            return false;
+        }
+        let outer = self.rect_sum(table, r, c, self.reach(0), self.reach(1));
+        let guard = self.rect_sum(table, r, c, self.params.guard[0], self.params.guard[1]);
+        x as f64 > scale * (outer - guard).max(0.0) / n as f64
     }
 
     /// Is cell (r, c) above its threshold? The OS test counts the cells below `x / α`
@@ -520,6 +611,50 @@ mod tests {
             assert_eq!(n, cfar.window_len(r, c), "({r}, {c})");
         }
         assert_eq!(cfar.window_len(10, 10), 49 - 9);
+    }
+
+    #[test]
+    fn summed_area_ca_decides_as_the_direct_sum() {
+        let (rows, cols) = (23, 17);
+        let mut state = 7u64;
+        let map: Vec<f32> = (0..rows * cols)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                -((((state >> 11) as f64 + 1.0) / (1u64 << 53) as f64).ln()) as f32
+            })
+            .collect();
+        for edge in [
+            [Edge::Shrink, Edge::Wrap],
+            [Edge::Wrap, Edge::Shrink],
+            [Edge::Skip, Edge::Skip],
+        ] {
+            let p = Cfar2dParams {
+                kind: CfarKind::Ca,
+                pfa: 0.05,
+                guard: [1, 2],
+                train: [3, 2],
+                os_rank: 0.75,
+                edge,
+            };
+            let cfar = Cfar2d::new(&p, rows, cols).unwrap();
+            let mut table = vec![0.0; cfar.integral_len()];
+            cfar.build_integral(&map, &mut table);
+            let mut hits = 0;
+            for r in 0..rows {
+                for c in 0..cols {
+                    let a = cfar.is_detection(&map, r, c);
+                    assert_eq!(
+                        a,
+                        cfar.is_detection_with(&map, &table, r, c),
+                        "{edge:?} ({r}, {c})"
+                    );
+                    hits += a as usize;
+                }
+            }
+            assert!(hits > 0);
+        }
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub use config::{
     AngleConfig, AngleMethod, AzimuthGridConfig, DescriptorConfig, DescriptorKind, DopplerConfig,
     DspConfig, GridKind, InputConfig, KeypointConfig, PeakConfig, RangeConfig, TdmConfig,
 };
-pub use processor::{AdcSample, DspHealth, FrameOutput, InputReport, Processor};
+pub use processor::{AdcSample, DspHealth, FrameOutput, InputReport, Processor, StageTimes};
 pub use window::Window;
 
 /// A refused DSP configuration, naming the field.

@@ -98,6 +98,16 @@ impl DspHealth {
     }
 }
 
+/// Wall time of each stage of the last frame, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StageTimes {
+    pub range_fft: u64,
+    pub doppler_angle: u64,
+    pub keypoints: u64,
+    pub peaks: u64,
+    pub descriptor: u64,
+}
+
 /// The products of one frame. Borrowed from the processor until the next frame.
 #[derive(Debug, Clone, Default)]
 pub struct FrameOutput {
@@ -144,7 +154,8 @@ struct RangeScratch {
 /// Per-block scratch of the Doppler and angle stage.
 struct BinScratch {
     fft: Vec<Complex32>,
-    snap: Vec<Complex64>,
+    soa_re: Vec<f64>,
+    soa_im: Vec<f64>,
     cov: Vec<Complex64>,
     sub: Vec<Complex64>,
     inv: Vec<Complex64>,
@@ -204,6 +215,7 @@ pub struct Processor {
     doppler_cube: Vec<Complex32>,
     rd_mask: Vec<bool>,
     ra_mask: Vec<bool>,
+    integral: Vec<f64>,
     candidates: Vec<Peak>,
     selected: Vec<Peak>,
     cfar_window: Vec<f32>,
@@ -214,6 +226,7 @@ pub struct Processor {
     descriptor_scratch: Vec<f32>,
     out: FrameOutput,
     health: DspHealth,
+    times: StageTimes,
 }
 
 impl std::fmt::Debug for Processor {
@@ -360,7 +373,8 @@ impl Processor {
         let bin_scratch = (0..n_bin_blocks)
             .map(|_| BinScratch {
                 fft: vec![Complex32::default(); doppler_fft.get_inplace_scratch_len()],
-                snap: vec![Complex64::default(); m],
+                soa_re: vec![0.0; m * n_loops],
+                soa_im: vec![0.0; m * n_loops],
                 cov: vec![Complex64::default(); m * m],
                 sub: vec![Complex64::default(); sub_m * sub_m],
                 inv: vec![Complex64::default(); sub_m * sub_m],
@@ -372,6 +386,7 @@ impl Processor {
                 singular: 0,
             })
             .collect();
+        let integral_len = rd_cfar.integral_len().max(ra_cfar.integral_len());
         let cells_rd = n_range * n_loops;
         let cells_ra = n_range * n_az;
         let max_candidates = cells_rd.max(cells_ra) / 4 + n_range + n_loops.max(n_az) + 4;
@@ -426,6 +441,7 @@ impl Processor {
             doppler_cube: vec![Complex32::default(); n_range * n_virtual * n_loops],
             rd_mask: vec![false; cells_rd],
             ra_mask: vec![false; cells_ra],
+            integral: vec![0.0; integral_len],
             candidates: Vec::with_capacity(max_candidates),
             selected: Vec::with_capacity(cfg.keypoints.max_count.max(cfg.peaks.max_count)),
             cfar_window,
@@ -436,6 +452,7 @@ impl Processor {
             descriptor_scratch: vec![0.0; n_range],
             out,
             health: DspHealth::default(),
+            times: StageTimes::default(),
         })
     }
 
@@ -447,6 +464,10 @@ impl Processor {
     }
     pub fn health(&self) -> &DspHealth {
         &self.health
+    }
+    /// Stage timings of the last frame.
+    pub fn stage_times(&self) -> &StageTimes {
+        &self.times
     }
     pub fn output(&self) -> &FrameOutput {
         &self.out
@@ -579,7 +600,9 @@ impl Processor {
             self.clear_products();
             return &self.out;
         }
+        let t0 = std::time::Instant::now();
         self.range_stage(samples);
+        self.times.range_fft = t0.elapsed().as_nanos() as u64;
         let mut report = self.out.input;
         let mut nonzero = false;
         for s in &self.range_scratch {
@@ -618,10 +641,21 @@ impl Processor {
             self.clear_products();
             return &self.out;
         }
+        let lap = |t: &mut std::time::Instant| {
+            let now = std::time::Instant::now();
+            let ns = (now - *t).as_nanos() as u64;
+            *t = now;
+            ns
+        };
+        let mut t = std::time::Instant::now();
         self.doppler_angle_stage();
+        self.times.doppler_angle = lap(&mut t);
         self.keypoints();
+        self.times.keypoints = lap(&mut t);
         self.peaks();
+        self.times.peaks = lap(&mut t);
         self.descriptor();
+        self.times.descriptor = lap(&mut t);
         &self.out
     }
 
@@ -759,22 +793,32 @@ impl Processor {
                             // Snapshots: the L Doppler bins (a unitary transform of the L
                             // chirp loops, so the same covariance, but with each bin's TDM
                             // phase removed exactly).
-                            s.cov.iter_mut().for_each(|c| *c = Complex64::new(0.0, 0.0));
-                            for d in 0..l {
-                                for (x, &ch) in s.snap.iter_mut().zip(row) {
-                                    let v = chunk[ch * l + d];
-                                    *x = Complex64::new(v.re as f64, v.im as f64);
-                                }
-                                for a in 0..m {
-                                    let xa = s.snap[a];
-                                    for b in 0..=a {
-                                        s.cov[a * m + b] += xa * s.snap[b].conj();
-                                    }
+                            // Split re/im per element so that the sums over the
+                            // snapshots below run as straight, vectorisable f64 loops.
+                            for (i, &ch) in row.iter().enumerate() {
+                                let src = &chunk[ch * l..(ch + 1) * l];
+                                let re = &mut s.soa_re[i * l..(i + 1) * l];
+                                let im = &mut s.soa_im[i * l..(i + 1) * l];
+                                for ((r, q), v) in re.iter_mut().zip(im.iter_mut()).zip(src) {
+                                    *r = v.re as f64;
+                                    *q = v.im as f64;
                                 }
                             }
                             for a in 0..m {
+                                let (ra, ia) =
+                                    (&s.soa_re[a * l..(a + 1) * l], &s.soa_im[a * l..(a + 1) * l]);
                                 for b in 0..=a {
-                                    let v = s.cov[a * m + b] * inv_l;
+                                    let (rb, ib) = (
+                                        &s.soa_re[b * l..(b + 1) * l],
+                                        &s.soa_im[b * l..(b + 1) * l],
+                                    );
+                                    // x_a conj(x_b) = (ra rb + ia ib) + j (ia rb − ra ib)
+                                    let (mut sr, mut si) = (0.0f64, 0.0f64);
+                                    for d in 0..l {
+                                        sr += ra[d] * rb[d] + ia[d] * ib[d];
+                                        si += ia[d] * rb[d] - ra[d] * ib[d];
+                                    }
+                                    let v = Complex64::new(sr, si) * inv_l;
                                     s.cov[a * m + b] = v;
                                     s.cov[b * m + a] = v.conj();
                                 }
@@ -913,20 +957,22 @@ impl Processor {
     /// single-snapshot scan with the TDM phase of its refined Doppler removed.
     fn keypoints(&mut self) {
         let (nr, l) = (self.n_range, self.n_loops);
-        self.rd_cfar
-            .detect(&self.out.range_doppler, &mut self.rd_mask);
+        let table = &mut self.integral[..self.rd_cfar.integral_len()];
+        self.rd_cfar.build_integral(&self.out.range_doppler, table);
+        masked_cfar(
+            &self.rd_cfar,
+            &self.out.range_doppler,
+            table,
+            self.keypoint_min_bin,
+            self.cfg.keypoints.local_max.then_some(true),
+            &mut self.rd_mask,
+        );
         self.candidates.clear();
         let map = &self.out.range_doppler;
         for r in self.keypoint_min_bin..nr {
             for d in 0..l {
                 let i = r * l + d;
-                if !self.rd_mask[i] {
-                    continue;
-                }
-                if self.cfg.keypoints.local_max && !is_local_max(map, nr, l, r, d, true) {
-                    continue;
-                }
-                if self.candidates.len() < self.candidates.capacity() {
+                if self.rd_mask[i] && self.candidates.len() < self.candidates.capacity() {
                     self.candidates.push(Peak {
                         row: r,
                         col: d,
@@ -979,17 +1025,22 @@ impl Processor {
     /// from the Doppler bin where its beam is strongest.
     fn peaks(&mut self) {
         let (nr, na, l) = (self.n_range, self.axis.len(), self.n_loops);
-        self.ra_cfar
-            .detect(&self.out.range_azimuth, &mut self.ra_mask);
+        let table = &mut self.integral[..self.ra_cfar.integral_len()];
+        self.ra_cfar.build_integral(&self.out.range_azimuth, table);
+        masked_cfar(
+            &self.ra_cfar,
+            &self.out.range_azimuth,
+            table,
+            self.peak_min_bin,
+            Some(false),
+            &mut self.ra_mask,
+        );
         self.candidates.clear();
         let map = &self.out.range_azimuth;
         for r in self.peak_min_bin..nr {
             for a in 0..na {
                 let i = r * na + a;
-                if self.ra_mask[i]
-                    && is_local_max(map, nr, na, r, a, false)
-                    && self.candidates.len() < self.candidates.capacity()
-                {
+                if self.ra_mask[i] && self.candidates.len() < self.candidates.capacity() {
                     self.candidates.push(Peak {
                         row: r,
                         col: a,
@@ -1068,6 +1119,27 @@ impl Processor {
             &mut self.out.descriptor,
         );
     }
+}
+
+/// `mask = row ≥ min_row && local maximum (if asked; `Some(wrap_cols)`) && CFAR`, rows in
+/// parallel. Only local maxima can become keypoints or peaks, so the CFAR runs on about a
+/// ninth of the cells.
+fn masked_cfar(
+    cfar: &Cfar2d,
+    map: &[f32],
+    table: &[f64],
+    min_row: usize,
+    local_max: Option<bool>,
+    mask: &mut [bool],
+) {
+    let (rows, cols) = cfar.shape();
+    mask.par_chunks_mut(cols).enumerate().for_each(|(r, out)| {
+        for (c, o) in out.iter_mut().enumerate() {
+            *o = r >= min_row
+                && local_max.is_none_or(|wrap| is_local_max(map, rows, cols, r, c, wrap))
+                && cfar.is_detection_with(map, table, r, c);
+        }
+    });
 }
 
 fn rename(e: DspError, field: &'static str) -> DspError {

@@ -117,13 +117,23 @@ fn saturated_samples_are_flagged_and_too_many_invalidate() {
 fn non_finite_samples_are_zeroed_and_flagged() {
     let mut p = processor();
     let n = p.radar().samples_per_frame();
-    let mut cube: Vec<Complex32> = noise(n).iter().map(|s| Complex32::new(s.re as f32, s.im as f32)).collect();
+    let mut cube: Vec<Complex32> = noise(n)
+        .iter()
+        .map(|s| Complex32::new(s.re as f32, s.im as f32))
+        .collect();
     cube[3] = Complex32::new(f32::NAN, 0.0);
     let out = p.process_samples(&cube);
     assert!(out.stream.flags & FLAG_NON_FINITE != 0);
     assert!(out.is_valid());
-    assert!(out.range_azimuth.iter().chain(&out.range_doppler).all(|v| v.is_finite()));
-    assert!(out.detections.iter().all(|d| d.range_m.is_finite() && d.x_m.is_finite()));
+    assert!(out
+        .range_azimuth
+        .iter()
+        .chain(&out.range_doppler)
+        .all(|v| v.is_finite()));
+    assert!(out
+        .detections
+        .iter()
+        .all(|d| d.range_m.is_finite() && d.x_m.is_finite()));
     for s in cube.iter_mut().step_by(7) {
         *s = Complex32::new(f32::INFINITY, f32::NEG_INFINITY);
     }

@@ -28,7 +28,11 @@ fn relative_error(fast: &[f32], slow: &[f64]) -> (f64, f64) {
         .zip(slow)
         .map(|(&a, &b)| (a as f64 - b).abs())
         .fold(0.0, f64::max);
-    let num: f64 = fast.iter().zip(slow).map(|(&a, &b)| (a as f64 - b).powi(2)).sum();
+    let num: f64 = fast
+        .iter()
+        .zip(slow)
+        .map(|(&a, &b)| (a as f64 - b).powi(2))
+        .sum();
     let den: f64 = slow.iter().map(|b| b * b).sum();
     (max_abs / peak, (num / den).sqrt())
 }
@@ -59,9 +63,17 @@ fn compare(radar: &RadarConfig, cfg: &DspConfig, label: &str) {
     assert!(ra_max < 1e-4 && ra_l2 < 1e-4, "{label}: range-azimuth");
     // Every cell well above the noise agrees to 1e-4 relative on its own.
     let peak = slow.range_azimuth.iter().fold(0.0f64, |m, &v| m.max(v));
-    for (i, (&a, &b)) in out.range_azimuth.iter().zip(&slow.range_azimuth).enumerate() {
+    for (i, (&a, &b)) in out
+        .range_azimuth
+        .iter()
+        .zip(&slow.range_azimuth)
+        .enumerate()
+    {
         if b > 1e-3 * peak {
-            assert!(((a as f64 - b) / b).abs() < 1e-4, "{label}: cell {i}: {a} vs {b}");
+            assert!(
+                ((a as f64 - b) / b).abs() < 1e-4,
+                "{label}: cell {i}: {a} vs {b}"
+            );
         }
     }
     // The detectors see the same maps: the masks may differ only where a cell sits on its
@@ -69,18 +81,36 @@ fn compare(radar: &RadarConfig, cfg: &DspConfig, label: &str) {
     let mut rd_mask = vec![false; out.range_doppler.len()];
     let cfar = egoradar_dsp::Cfar2d::new(&cfg.keypoints.cfar, p.n_range(), p.n_doppler()).unwrap();
     cfar.detect(&out.range_doppler, &mut rd_mask);
-    let mismatches = rd_mask.iter().zip(&slow.rd_detections).filter(|(a, b)| a != b).count();
-    assert!(mismatches <= 1, "{label}: {mismatches} range-Doppler CFAR cells differ");
+    let mismatches = rd_mask
+        .iter()
+        .zip(&slow.rd_detections)
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(
+        mismatches <= 1,
+        "{label}: {mismatches} range-Doppler CFAR cells differ"
+    );
     let mut ra_mask = vec![false; out.range_azimuth.len()];
     let cfar = egoradar_dsp::Cfar2d::new(&cfg.peaks.cfar, p.n_range(), p.n_azimuth()).unwrap();
     cfar.detect(&out.range_azimuth, &mut ra_mask);
-    let mismatches = ra_mask.iter().zip(&slow.ra_detections).filter(|(a, b)| a != b).count();
-    assert!(mismatches <= 1, "{label}: {mismatches} range-azimuth CFAR cells differ");
+    let mismatches = ra_mask
+        .iter()
+        .zip(&slow.ra_detections)
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(
+        mismatches <= 1,
+        "{label}: {mismatches} range-azimuth CFAR cells differ"
+    );
 }
 
 #[test]
 fn capon_with_forward_backward_and_smoothing_matches_the_reference() {
-    compare(&small_radar(AdcFormat::Complex), &DspConfig::default(), "capon fb+ss");
+    compare(
+        &small_radar(AdcFormat::Complex),
+        &DspConfig::default(),
+        "capon fb+ss",
+    );
 }
 
 #[test]

@@ -59,7 +59,10 @@ fn check(case: &Case) {
         );
         assert!((d.range_bin as f64 - k).abs() < 0.1, "{name} range bin");
         assert!((d.doppler_bin as f64 - m).abs() < 0.1, "{name} Doppler bin");
-        assert!((d.azimuth_bin as f64 - az_bin).abs() < 0.5, "{name} azimuth bin");
+        assert!(
+            (d.azimuth_bin as f64 - az_bin).abs() < 0.5,
+            "{name} azimuth bin"
+        );
         assert!((d.range_m as f64 - r_mid).abs() < 0.1 * p.range_bin_m());
         assert!((d.radial_velocity_mps as f64 - case.v_r).abs() < 0.1 * p.velocity_bin_mps());
         // base_link, REP 103: x = R cos θ, y = R sin θ (plus the mount offset)
@@ -70,7 +73,10 @@ fn check(case: &Case) {
         assert!(d.snr_db > 20.0, "{name} SNR");
     }
     // The single-snapshot keypoint scan is smooth enough for a tenth of a bin.
-    assert!((key.azimuth_bin as f64 - az_bin).abs() < 0.1, "keypoint azimuth refinement");
+    assert!(
+        (key.azimuth_bin as f64 - az_bin).abs() < 0.1,
+        "keypoint azimuth refinement"
+    );
 }
 
 #[test]
@@ -130,7 +136,10 @@ fn several_scatterers_each_land_in_their_bins() {
             out.detections.iter().take(8).collect::<Vec<_>>()
         );
         let d = hit.unwrap();
-        assert!(d.doppler_bin.abs() < 0.5, "a static scene is at zero Doppler");
+        assert!(
+            d.doppler_bin.abs() < 0.5,
+            "a static scene is at zero Doppler"
+        );
         let key = out
             .keypoints
             .iter()
@@ -150,7 +159,11 @@ fn iwr1443_elevation_from_the_raised_transmitter() {
     p.process_samples(&render(&sim));
     let out = p.output();
     let key = strongest(&out.keypoints);
-    assert!((key.elevation_rad as f64 - el).abs() < 1f64.to_radians(), "{}", key.elevation_rad.to_degrees());
+    assert!(
+        (key.elevation_rad as f64 - el).abs() < 1f64.to_radians(),
+        "{}",
+        key.elevation_rad.to_degrees()
+    );
     // z in base_link: mount height plus R sin φ
     let z = radar.mount.height_m + key.range_m as f64 * el.sin();
     assert!((key.z_m as f64 - z).abs() < 0.05);
@@ -180,7 +193,7 @@ fn capon_separates_what_the_fft_beamformer_cannot() {
 
     let peaks_near = |p: &mut Processor, cube: &[egoradar_types::msg::ComplexI16]| -> Vec<f64> {
         p.process_samples(cube);
-    let out = p.output();
+        let out = p.output();
         let na = p.n_azimuth();
         let map = &out.range_azimuth;
         let axis = p.azimuth_axis().clone();
@@ -211,7 +224,11 @@ fn capon_separates_what_the_fft_beamformer_cannot() {
     assert_eq!(fft_peaks.len(), 1, "the FFT beamformer sees one lobe");
     assert_eq!(capon_peaks.len(), 2, "Capon resolves both");
     for (want, got) in [a1, a2].iter().zip(&capon_peaks) {
-        assert!((want.to_degrees() - got).abs() < 2.0, "{got} vs {}", want.to_degrees());
+        assert!(
+            (want.to_degrees() - got).abs() < 2.0,
+            "{got} vs {}",
+            want.to_degrees()
+        );
     }
 }
 
@@ -227,7 +244,7 @@ fn tdm_compensation_removes_the_fast_movers_angle_error() {
         cfg.tdm.compensate = compensate;
         let mut p = Processor::new(&radar, &cfg).unwrap();
         p.process_samples(&cube);
-    let out = p.output();
+        let out = p.output();
         let det = strongest(&out.detections);
         let key = strongest(&out.keypoints);
         (

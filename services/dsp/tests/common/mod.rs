@@ -23,7 +23,13 @@ pub fn point(radar: &RadarConfig, range_m: f64, az: f64, el: f64, rcs: f64) -> S
 
 /// One scatterer whose range rate is `v_r` (approaching negative) and whose angles stay put:
 /// the platform moves along the line of sight.
-pub fn one_target(radar: &RadarConfig, range_m: f64, v_r: f64, az_deg: f64, seed: u64) -> Simulator {
+pub fn one_target(
+    radar: &RadarConfig,
+    range_m: f64,
+    v_r: f64,
+    az_deg: f64,
+    seed: u64,
+) -> Simulator {
     let az = az_deg.to_radians();
     let scene = Scene::new(vec![point(radar, range_m, az, 0.0, 1.0)], vec![]).unwrap();
     let line = StraightLine::new(Se2::IDENTITY, -v_r * az.cos(), -v_r * az.sin(), 10.0).unwrap();
@@ -44,8 +50,14 @@ pub fn scene(radar: &RadarConfig, points: Vec<Scatterer>, vx: f64, seed: u64) ->
         seed,
     };
     if vx == 0.0 {
-        Simulator::from_parts(radar.clone(), scene, Box::new(Stationary::new(Se2::IDENTITY)), 1, options)
-            .unwrap()
+        Simulator::from_parts(
+            radar.clone(),
+            scene,
+            Box::new(Stationary::new(Se2::IDENTITY)),
+            1,
+            options,
+        )
+        .unwrap()
     } else {
         let line = StraightLine::new(Se2::IDENTITY, vx, 0.0, 10.0).unwrap();
         Simulator::from_parts(radar.clone(), scene, Box::new(line), 1, options).unwrap()
