@@ -56,6 +56,12 @@ fn bench_posegraph() {
             1,
         ),
         (
+            "GN + DCS, 1 thread ",
+            Algorithm::GaussNewton,
+            RobustKernel::Dcs,
+            1,
+        ),
+        (
             "GN, no kernel      ",
             Algorithm::GaussNewton,
             RobustKernel::None,

@@ -624,11 +624,25 @@ pub fn optimise(
                             .into(),
                     ));
                 }
-                apply(&st, &poses, &dx, &mut trial);
-                let (_, c) = costs(graph, &trial, opts, width);
-                // A full GN step that raises the cost is refused: GN has no way to recover.
-                if c.is_finite() && c <= cost * (1.0 + 1e-12) {
-                    accepted = Some(c);
+                // Backtrack along the GN direction when the full step raises the cost (a
+                // redescending kernel far from the solution): costs only, no refactorisation.
+                for _ in 0..12 {
+                    apply(&st, &poses, &dx, &mut trial);
+                    let (_, c) = costs(graph, &trial, opts, width);
+                    if c.is_finite() && c <= cost * (1.0 + 1e-12) {
+                        accepted = Some(c);
+                        break;
+                    }
+                    for d in dx.iter_mut() {
+                        *d *= 0.5;
+                    }
+                }
+                if accepted.is_none() && width <= opts.kernel_width {
+                    report.warnings.push(
+                        "Gauss–Newton found no step that lowers the cost; Levenberg–Marquardt may get further"
+                            .into(),
+                    );
+                    break;
                 }
             }
             Algorithm::LevenbergMarquardt => {
@@ -687,9 +701,12 @@ pub fn optimise(
         if annealing {
             // Halve the width, or drop it at once to the median χ² once the graph has come
             // together (the median edge is an inlier).
-            width = (width * 0.5)
-                .min(median_chi2(graph, &poses))
-                .max(opts.kernel_width);
+            let median = median_chi2(graph, &poses);
+            let median = match opts.kernel {
+                RobustKernel::Dcs => median,
+                _ => median.sqrt(),
+            };
+            width = (width * 0.5).min(median).max(opts.kernel_width);
             cost = costs(graph, &poses, opts, width).1;
             continue;
         }

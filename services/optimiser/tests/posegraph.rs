@@ -291,3 +291,25 @@ fn gauss_newton_reports_degenerate_information_instead_of_panicking() {
     .unwrap();
     assert!(r.final_chi2 < 1e-6, "{r:?}");
 }
+
+#[test]
+fn both_solvers_close_a_drifted_manhattan_world_with_dcs() {
+    let s = manhattan(&ManhattanConfig {
+        poses: 1500,
+        loop_edges: 1500,
+        size: 16,
+        seed: 13,
+        ..ManhattanConfig::default()
+    });
+    let before = max_error(&s.graph.poses(), &s.truth);
+    for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
+        let mut g = s.graph.clone();
+        let r = optimise(&mut g, &opts(algorithm, RobustKernel::Dcs)).unwrap();
+        let after = max_error(&g.poses(), &s.truth);
+        assert!(r.converged, "{r:?}");
+        assert!(
+            after < 0.3 && before > 1.0,
+            "{algorithm:?}: {before} -> {after}"
+        );
+    }
+}
