@@ -6,7 +6,7 @@ use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
 use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber};
 use egoradar_types::frames::TumPose;
 use egoradar_types::msg::FRAME_MAP;
-use egoradar_types::topics::{GroundTruth, Trajectory};
+use egoradar_types::topics::{GroundTruth, LoopClosures, Trajectory};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeMap;
@@ -28,6 +28,7 @@ pub fn run(settings: Settings) -> Result<()> {
     let node = ctx.domain.node(&ctx.process)?;
     let gt_sub = TopicSubscriber::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing)?;
     let traj_sub = TopicSubscriber::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing)?;
+    let loops_sub = TopicSubscriber::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -42,8 +43,11 @@ pub fn run(settings: Settings) -> Result<()> {
 
     let mut gt = Vec::new();
     // Keyed by stamp: a `map` trajectory republishes earlier poses after each loop closure,
-    // and the newest value of each pose is the estimate.
-    let mut est: BTreeMap<u64, TumPose> = BTreeMap::new();
+    // and the newest value of each pose is the estimate. `odom` (matcher) and `map`
+    // (optimiser, after loop closure) are kept apart.
+    let mut odom: BTreeMap<u64, TumPose> = BTreeMap::new();
+    let mut map: BTreeMap<u64, TumPose> = BTreeMap::new();
+    let mut loop_closures = 0u64;
     loop {
         let run = waitset
             .wait_and_process_once_with_timeout(
@@ -62,38 +66,34 @@ pub fn run(settings: Settings) -> Result<()> {
             Ok(())
         })?;
         traj_sub.drain(|h, poses| {
-            if h.frame == FRAME_MAP {
-                // The optimiser's newest full trajectory replaces everything before it.
-                if h.first_index == 0 && !poses.is_empty() {
-                    est.clear();
-                }
-            }
+            let est = if h.frame == FRAME_MAP { &mut map } else { &mut odom };
             for p in poses {
-                est.insert(
-                    p.stamp_ns,
-                    TumPose {
-                        stamp_ns: p.stamp_ns,
-                        x: p.x_m,
-                        y: p.y_m,
-                        z: 0.0,
-                        yaw: p.yaw_rad,
-                    },
-                );
+                let pose = TumPose { stamp_ns: p.stamp_ns, x: p.x_m, y: p.y_m, z: 0.0, yaw: p.yaw_rad };
+                est.insert(p.stamp_ns, pose);
             }
             Ok(())
         })?;
-        health.tick(&[&gt_sub, &traj_sub], &[])?;
+        loops_sub.drain(|h, l| {
+            if !h.stream.is_end_of_stream() {
+                loop_closures += l.len() as u64;
+            }
+            Ok(())
+        })?;
+        health.tick(&[&gt_sub, &traj_sub, &loops_sub], &[])?;
         if matches!(
             run,
             WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
         ) {
             return Ok(());
         }
+        // Loop closures are optional (no optimiser in the seed-000 pipeline): not awaited.
         if gt_sub.finished() && traj_sub.finished() {
             break;
         }
     }
-    let est: Vec<TumPose> = est.into_values().collect();
+    let has_map = !map.is_empty();
+    let odom: Vec<TumPose> = odom.into_values().collect();
+    let est: Vec<TumPose> = if has_map { map.into_values().collect() } else { odom.clone() };
     let mut evaluation =
         evaluate_detailed(&gt, &est, &settings.options).context("evaluating the run")?;
     // A ground-truth frame without an estimate is a frame lost somewhere in the pipeline.
@@ -105,6 +105,22 @@ pub fn run(settings: Settings) -> Result<()> {
             .unwrap_or_default()
     });
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
+    if has_map {
+        // Seed 001's table: loop closures, and yaw ATE before (odometry) and after them.
+        let before = evaluate_detailed(&gt, &odom, &settings.options).context("evaluating the odometry")?;
+        let mut json = serde_json::to_value(&evaluation.metrics)?;
+        json["loop_closures"] = loop_closures.into();
+        json["ate_yaw_rmse_deg_odometry"] = before.metrics.ate_yaw_rmse_deg.into();
+        json["ate_rmse_m_odometry"] = before.metrics.ate_rmse_m.into();
+        json["ate_mean_m_odometry"] = before.metrics.ate_mean_m.into();
+        std::fs::write(&report.metrics_json, serde_json::to_string_pretty(&json)? + "\n")?;
+        egoradar_eval::plot_trajectory(
+            &ctx.run_dir.join("trajectory_odometry.png"),
+            &before.pairs.iter().map(|p| p.0).collect::<Vec<_>>(),
+            &before.pairs.iter().map(|p| p.1).collect::<Vec<_>>(),
+            &format!("{title}: odometry before loop closure"),
+        )?;
+    }
     let m = &evaluation.metrics;
     tracing::info!(
         "{} frames: ATE mean {:.4} m, max {:.4} m, rmse {:.4} m; yaw rmse {:.3} deg -> {}",

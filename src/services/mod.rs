@@ -5,6 +5,7 @@ mod capture;
 mod dsp;
 mod evaluator;
 mod matcher;
+mod optimiser;
 mod recorder;
 mod tracker;
 
@@ -38,6 +39,7 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
         "tracker" => tracker::run(tracker::parse(table)?),
         "matcher" => matcher::run(matcher::parse(table)?),
         "evaluator" => evaluator::run(evaluator::parse(table)?),
+        "optimiser" => optimiser::run(optimiser::parse(table)?),
         "recorder" => recorder::run(recorder::parse(table)?),
         other => bail!(
             "unknown service `{other}` (known: {})",
@@ -55,6 +57,7 @@ pub fn validate(name: &str, section: &toml::Table) -> Result<()> {
         "tracker" => tracker::parse(section.clone()).map(drop),
         "matcher" => matcher::parse(section.clone()).map(drop),
         "evaluator" => evaluator::parse(section.clone()).map(drop),
+        "optimiser" => optimiser::parse(section.clone()).map(drop),
         "recorder" => recorder::parse(section.clone()).map(drop),
         other => bail!(
             "unknown service `{other}` (known: {})",

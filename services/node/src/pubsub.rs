@@ -273,7 +273,8 @@ pub struct TopicSubscriber<T: Topic> {
     listener: Listener<ipc::Service>,
     notifier: Notifier<ipc::Service>,
     // Cells: `drain` takes `&self` so the listener can stay attached to a WaitSet meanwhile.
-    next_seq: RefCell<HashMap<u128, u64>>,
+    /// Per publisher (origin): the next expected sequence number, and whether it has ended.
+    next_seq: RefCell<HashMap<u128, (u64, bool)>>,
     received: Cell<u64>,
     missed: Cell<u64>,
     finished: Cell<bool>,
@@ -376,17 +377,18 @@ impl<T: Topic> TopicSubscriber<T> {
     fn account(&self, origin: u128, stream: &StreamHeader) {
         self.received.set(self.received.get() + 1);
         let mut next_seq = self.next_seq.borrow_mut();
-        let expected = next_seq.entry(origin).or_insert(stream.seq);
+        let (expected, ended) = next_seq.entry(origin).or_insert((stream.seq, false));
         if stream.seq > *expected {
             self.missed.set(self.missed.get() + stream.seq - *expected);
         }
         *expected = stream.seq + 1;
-        if stream.is_end_of_stream() {
-            self.finished.set(true);
-        }
+        *ended |= stream.is_end_of_stream();
+        // A topic with several publishers (e.g. the trajectory in `odom` and in `map`) ends
+        // when every publisher seen so far has ended.
+        self.finished.set(next_seq.values().all(|&(_, ended)| ended));
     }
 
-    /// True once an end-of-stream message has arrived.
+    /// True once every publisher seen has sent its end-of-stream message.
     pub fn finished(&self) -> bool {
         self.finished.get()
     }
