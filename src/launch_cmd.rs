@@ -37,7 +37,9 @@ pub fn launch(
     // Offline inputs (simulation, replay) pace losslessly unless the capture says otherwise;
     // every child inherits the choice so all open the services alike.
     let pacing = launch
-        .process("capture")
+        .processes
+        .iter()
+        .find(|p| p.service == "capture")
         .and_then(|p| p.config.get("pacing"))
         .and_then(|v| v.as_str())
         .unwrap_or("lossless");

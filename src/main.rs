@@ -65,6 +65,26 @@ enum Command {
         #[arg(long, default_value_t = 0.01)]
         t_max_diff: f64,
     },
+    /// Republish a recording's topics into a running pipeline's domain.
+    Replay {
+        /// The MCAP recording
+        file: PathBuf,
+        /// Recorded pace times this (default 1)
+        #[arg(long, conflicts_with = "max")]
+        speed: Option<f64>,
+        /// As fast as the slowest subscriber allows, dropping nothing
+        #[arg(long)]
+        max: bool,
+        /// Topics to replay (default: all but health), e.g. --topics cube,config
+        #[arg(long, value_delimiter = ',')]
+        topics: Vec<String>,
+        /// Rename a topic or service: FROM=TO, e.g. cube=cube_replayed
+        #[arg(long, value_name = "FROM=TO")]
+        remap: Vec<String>,
+        /// iceoryx2 domain to publish into (default: the default domain)
+        #[arg(long)]
+        domain: Option<String>,
+    },
     /// SE(2) pose graphs in g2o format.
     Posegraph {
         #[command(subcommand)]
@@ -158,6 +178,14 @@ fn run(cli: Cli) -> Result<()> {
             domain,
         } => launch_cmd::launch(&file, run_dir, &set, domain),
         Command::Service { name, config } => services::run(&name, &config),
+        Command::Replay {
+            file,
+            speed,
+            max,
+            topics,
+            remap,
+            domain,
+        } => services::replay::run_cli(file, speed, max, topics, &remap, domain),
         Command::Eval {
             gt,
             est,

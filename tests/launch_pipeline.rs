@@ -343,3 +343,50 @@ fn topic_tools_see_a_running_pipeline() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+#[test]
+fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let live = tmp.path().join("live");
+    let out = egoradar()
+        .arg("launch")
+        .arg(launch_file("wheelchair-1kmh.toml"))
+        .arg("--run-dir")
+        .arg(&live)
+        .args(["--set", "capture.max_frames=40"])
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let replayed = tmp.path().join("replayed");
+    let out = egoradar()
+        .arg("launch")
+        .arg(launch_file("replay.toml"))
+        .arg("--run-dir")
+        .arg(&replayed)
+        .arg("--set")
+        .arg(format!("replay.file={}", live.join("recording.mcap").display()))
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let a = std::fs::read(live.join("trajectory.tum")).unwrap();
+    let b = std::fs::read(replayed.join("trajectory.tum")).unwrap();
+    assert_eq!(a.iter().filter(|&&c| c == b'\n').count(), 41, "header + 40 poses");
+    assert!(a == b, "byte-identical trajectory.tum\n{}", logs(&replayed));
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(replayed.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["frames"], 40);
+    assert!(replayed.join("trajectory.png").exists() && replayed.join("errors.png").exists());
+
+    // A recording cut off mid-write replays what it can and says where it stopped.
+    let data = std::fs::read(live.join("recording.mcap")).unwrap();
+    let cut = tmp.path().join("cut.mcap");
+    std::fs::write(&cut, &data[..data.len() * 2 / 3]).unwrap();
+    let out = egoradar()
+        .args(["replay", "--max", "--domain", &format!("egtcut{}_", std::process::id())])
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("stops being readable at byte"), "{text}");
+}

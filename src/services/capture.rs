@@ -1,6 +1,7 @@
 //! capture: renders (or, later, reads) raw ADC cubes and publishes them in place in shared
 //! memory, with the radar configuration (latched) and, in simulation, the ground truth.
 
+use super::replay::{replay, ReplayOptions};
 use super::take_string;
 use anyhow::{bail, Context, Result};
 use egoradar_capture::{SimulationConfig, Simulator};
@@ -27,7 +28,13 @@ pub fn load_radar(spec: &str) -> Result<RadarConfig> {
 }
 
 /// A parsed, validated capture section.
-pub struct Settings {
+pub enum Settings {
+    Simulator(SimSettings),
+    /// Replay of a recording (`source = "mcap"`, `file = ...`).
+    Mcap(ReplayOptions),
+}
+
+pub struct SimSettings {
     radar: RadarConfig,
     /// Hold frames to their real time (live) instead of as fast as subscribers allow.
     realtime: Option<bool>,
@@ -36,9 +43,41 @@ pub struct Settings {
 
 pub fn parse(mut section: toml::Table) -> Result<Settings> {
     let source = take_string(&mut section, "source")?.unwrap_or_else(|| "simulator".into());
-    if source != "simulator" {
-        bail!("capture.source `{source}`: only `simulator` is available in this build");
+    match source.as_str() {
+        "simulator" => parse_simulator(section).map(Settings::Simulator),
+        "mcap" => parse_replay(section).map(Settings::Mcap),
+        other => bail!("capture.source `{other}`: expected `simulator` or `mcap`"),
     }
+}
+
+fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
+    let file = take_string(&mut section, "file")?.context("capture.file: the recording to replay")?;
+    let speed = match section.remove("speed") {
+        None => None,
+        Some(v) => Some(v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).filter(|s| *s > 0.0).context("capture.speed must be a positive number")?),
+    };
+    // Live pacing replays at the recorded pace unless a speed is given.
+    let live = take_string(&mut section, "pacing")?.map(|p| Pacing::parse(&p)).transpose()? == Some(Pacing::Live);
+    let speed = speed.or(live.then_some(1.0));
+    let topics = match section.remove("topics") {
+        None => Vec::new(),
+        Some(v) => v
+            .as_array()
+            .context("capture.topics must be an array of topic names")?
+            .iter()
+            .map(|t| t.as_str().map(str::to_string).context("capture.topics must list strings"))
+            .collect::<Result<_>>()?,
+    };
+    if let Some(k) = section.keys().next() {
+        bail!("capture: unknown key `{k}` for source `mcap` (file, speed, topics, pacing)");
+    }
+    if !std::path::Path::new(&file).is_file() {
+        bail!("capture.file: {file} is not a readable file");
+    }
+    Ok(ReplayOptions { file: file.into(), topics, remap: Vec::new(), speed })
+}
+
+fn parse_simulator(mut section: toml::Table) -> Result<SimSettings> {
     let radar_spec = take_string(&mut section, "radar")?.unwrap_or_else(|| "wheelchair-79g".into());
     let radar =
         load_radar(&radar_spec).with_context(|| format!("capture.radar = {radar_spec:?}"))?;
@@ -48,7 +87,7 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
         .context("capture.pacing")?;
     let sim_config: SimulationConfig = section.try_into().context("capture simulation settings")?;
     let sim = Simulator::new(radar.clone(), &sim_config).context("capture simulation settings")?;
-    Ok(Settings {
+    Ok(SimSettings {
         radar,
         realtime,
         sim,
@@ -56,8 +95,27 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
 }
 
 pub fn run(settings: Settings) -> Result<()> {
+    match settings {
+        Settings::Simulator(s) => run_simulator(s),
+        Settings::Mcap(opts) => {
+            let ctx = ProcessContext::from_env("capture")?;
+            let node = ctx.domain.node(&ctx.process)?;
+            ctx.mark_ready()?;
+            let stats = replay(&ctx, &node, &opts)?;
+            tracing::info!(
+                "replayed {} messages from {}: {:?}",
+                stats.messages,
+                opts.file.display(),
+                stats.per_topic
+            );
+            Ok(())
+        }
+    }
+}
+
+fn run_simulator(settings: SimSettings) -> Result<()> {
     let ctx = ProcessContext::from_env("capture")?;
-    let Settings {
+    let SimSettings {
         radar,
         realtime,
         sim,

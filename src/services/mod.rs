@@ -7,6 +7,7 @@ mod evaluator;
 mod matcher;
 mod optimiser;
 mod recorder;
+pub mod replay;
 mod tracker;
 
 use anyhow::{bail, Context, Result};
