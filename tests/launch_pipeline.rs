@@ -95,7 +95,7 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
 fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chunk() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let mut child = egoradar()
+    let child = egoradar()
         .arg("launch")
         .arg(launch_file("wheelchair-1kmh.toml"))
         .arg("--run-dir")
@@ -334,7 +334,7 @@ fn topic_tools_see_a_running_pipeline() {
         .lines()
         .filter_map(|l| l.strip_prefix("average rate: "))
         .filter_map(|r| r.trim_end_matches(" Hz").parse().ok())
-        .last()
+        .next_back()
         .unwrap_or_else(|| panic!("no rate in {hz}"));
     assert!(
         (rate - 10.0).abs() < 2.0,
@@ -364,16 +364,24 @@ fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() 
         .arg("--run-dir")
         .arg(&replayed)
         .arg("--set")
-        .arg(format!("replay.file={}", live.join("recording.mcap").display()))
+        .arg(format!(
+            "replay.file={}",
+            live.join("recording.mcap").display()
+        ))
         .output()
         .unwrap();
     assert_ok(&out);
     let a = std::fs::read(live.join("trajectory.tum")).unwrap();
     let b = std::fs::read(replayed.join("trajectory.tum")).unwrap();
-    assert_eq!(a.iter().filter(|&&c| c == b'\n').count(), 41, "header + 40 poses");
+    assert_eq!(
+        a.iter().filter(|&&c| c == b'\n').count(),
+        41,
+        "header + 40 poses"
+    );
     assert!(a == b, "byte-identical trajectory.tum\n{}", logs(&replayed));
     let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(replayed.join("metrics.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(replayed.join("metrics.json")).unwrap())
+            .unwrap();
     assert_eq!(metrics["frames"], 40);
     assert!(replayed.join("trajectory.png").exists() && replayed.join("errors.png").exists());
 
@@ -382,7 +390,12 @@ fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() 
     let cut = tmp.path().join("cut.mcap");
     std::fs::write(&cut, &data[..data.len() * 2 / 3]).unwrap();
     let out = egoradar()
-        .args(["replay", "--max", "--domain", &format!("egtcut{}_", std::process::id())])
+        .args([
+            "replay",
+            "--max",
+            "--domain",
+            &format!("egtcut{}_", std::process::id()),
+        ])
         .arg(&cut)
         .output()
         .unwrap();

@@ -29,7 +29,7 @@ pub fn load_radar(spec: &str) -> Result<RadarConfig> {
 
 /// A parsed, validated capture section.
 pub enum Settings {
-    Simulator(SimSettings),
+    Simulator(Box<SimSettings>),
     /// Replay of a recording (`source = "mcap"`, `file = ...`).
     Mcap(ReplayOptions),
 }
@@ -44,20 +44,29 @@ pub struct SimSettings {
 pub fn parse(mut section: toml::Table) -> Result<Settings> {
     let source = take_string(&mut section, "source")?.unwrap_or_else(|| "simulator".into());
     match source.as_str() {
-        "simulator" => parse_simulator(section).map(Settings::Simulator),
+        "simulator" => parse_simulator(section).map(|s| Settings::Simulator(Box::new(s))),
         "mcap" => parse_replay(section).map(Settings::Mcap),
         other => bail!("capture.source `{other}`: expected `simulator` or `mcap`"),
     }
 }
 
 fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
-    let file = take_string(&mut section, "file")?.context("capture.file: the recording to replay")?;
+    let file =
+        take_string(&mut section, "file")?.context("capture.file: the recording to replay")?;
     let speed = match section.remove("speed") {
         None => None,
-        Some(v) => Some(v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).filter(|s| *s > 0.0).context("capture.speed must be a positive number")?),
+        Some(v) => Some(
+            v.as_float()
+                .or_else(|| v.as_integer().map(|i| i as f64))
+                .filter(|s| *s > 0.0)
+                .context("capture.speed must be a positive number")?,
+        ),
     };
     // Live pacing replays at the recorded pace unless a speed is given.
-    let live = take_string(&mut section, "pacing")?.map(|p| Pacing::parse(&p)).transpose()? == Some(Pacing::Live);
+    let live = take_string(&mut section, "pacing")?
+        .map(|p| Pacing::parse(&p))
+        .transpose()?
+        == Some(Pacing::Live);
     let speed = speed.or(live.then_some(1.0));
     let topics = match section.remove("topics") {
         None => Vec::new(),
@@ -65,7 +74,11 @@ fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
             .as_array()
             .context("capture.topics must be an array of topic names")?
             .iter()
-            .map(|t| t.as_str().map(str::to_string).context("capture.topics must list strings"))
+            .map(|t| {
+                t.as_str()
+                    .map(str::to_string)
+                    .context("capture.topics must list strings")
+            })
             .collect::<Result<_>>()?,
     };
     if let Some(k) = section.keys().next() {
@@ -74,7 +87,12 @@ fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
     if !std::path::Path::new(&file).is_file() {
         bail!("capture.file: {file} is not a readable file");
     }
-    Ok(ReplayOptions { file: file.into(), topics, remap: Vec::new(), speed })
+    Ok(ReplayOptions {
+        file: file.into(),
+        topics,
+        remap: Vec::new(),
+        speed,
+    })
 }
 
 fn parse_simulator(mut section: toml::Table) -> Result<SimSettings> {
@@ -96,7 +114,7 @@ fn parse_simulator(mut section: toml::Table) -> Result<SimSettings> {
 
 pub fn run(settings: Settings) -> Result<()> {
     match settings {
-        Settings::Simulator(s) => run_simulator(s),
+        Settings::Simulator(s) => run_simulator(*s),
         Settings::Mcap(opts) => {
             let ctx = ProcessContext::from_env("capture")?;
             let node = ctx.domain.node(&ctx.process)?;

@@ -66,9 +66,19 @@ pub fn run(settings: Settings) -> Result<()> {
             Ok(())
         })?;
         traj_sub.drain(|h, poses| {
-            let est = if h.frame == FRAME_MAP { &mut map } else { &mut odom };
+            let est = if h.frame == FRAME_MAP {
+                &mut map
+            } else {
+                &mut odom
+            };
             for p in poses {
-                let pose = TumPose { stamp_ns: p.stamp_ns, x: p.x_m, y: p.y_m, z: 0.0, yaw: p.yaw_rad };
+                let pose = TumPose {
+                    stamp_ns: p.stamp_ns,
+                    x: p.x_m,
+                    y: p.y_m,
+                    z: 0.0,
+                    yaw: p.yaw_rad,
+                };
                 est.insert(p.stamp_ns, pose);
             }
             Ok(())
@@ -93,7 +103,11 @@ pub fn run(settings: Settings) -> Result<()> {
     }
     let has_map = !map.is_empty();
     let odom: Vec<TumPose> = odom.into_values().collect();
-    let est: Vec<TumPose> = if has_map { map.into_values().collect() } else { odom.clone() };
+    let est: Vec<TumPose> = if has_map {
+        map.into_values().collect()
+    } else {
+        odom.clone()
+    };
     let mut evaluation =
         evaluate_detailed(&gt, &est, &settings.options).context("evaluating the run")?;
     // A ground-truth frame without an estimate is a frame lost somewhere in the pipeline.
@@ -107,13 +121,17 @@ pub fn run(settings: Settings) -> Result<()> {
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
     if has_map {
         // Seed 001's table: loop closures, and yaw ATE before (odometry) and after them.
-        let before = evaluate_detailed(&gt, &odom, &settings.options).context("evaluating the odometry")?;
+        let before =
+            evaluate_detailed(&gt, &odom, &settings.options).context("evaluating the odometry")?;
         let mut json = serde_json::to_value(&evaluation.metrics)?;
         json["loop_closures"] = loop_closures.into();
         json["ate_yaw_rmse_deg_odometry"] = before.metrics.ate_yaw_rmse_deg.into();
         json["ate_rmse_m_odometry"] = before.metrics.ate_rmse_m.into();
         json["ate_mean_m_odometry"] = before.metrics.ate_mean_m.into();
-        std::fs::write(&report.metrics_json, serde_json::to_string_pretty(&json)? + "\n")?;
+        std::fs::write(
+            &report.metrics_json,
+            serde_json::to_string_pretty(&json)? + "\n",
+        )?;
         egoradar_eval::plot_trajectory(
             &ctx.run_dir.join("trajectory_odometry.png"),
             &before.pairs.iter().map(|p| p.0).collect::<Vec<_>>(),

@@ -8,7 +8,9 @@ use anyhow::{anyhow, Context, Result};
 use egoradar_matcher::icp::{icp, IcpConfig};
 use egoradar_matcher::odometry::platform_step_from_point_transform;
 use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber};
-use egoradar_optimiser::{LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig};
+use egoradar_optimiser::{
+    LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
+};
 use egoradar_types::frames::format_tum;
 use egoradar_types::msg::{LoopClosure, PoseStamped, FLAG_INVALID, FRAME_MAP};
 use egoradar_types::topics::{Descriptor, Keypoints, LoopClosures, Odometry, Trajectory};
@@ -63,13 +65,20 @@ pub fn parse(section: toml::Table) -> Result<OptimiserSection> {
 
 /// Match the keypoints of the older frame against the newer one; the newer frame's pose in
 /// the older frame's `base_link`, or why not.
-fn verify(older: &[[f64; 2]], newer: &[[f64; 2]], v: &Verification) -> Result<(Se2, f64, u32), String> {
+fn verify(
+    older: &[[f64; 2]],
+    newer: &[[f64; 2]],
+    v: &Verification,
+) -> Result<(Se2, f64, u32), String> {
     let r = icp(older, newer, Se2::IDENTITY, &v.icp);
     if !r.is_valid() {
         return Err(format!("{:?}", r.status));
     }
     if r.points_used < v.min_points || r.residual_rms_m > v.max_residual_m {
-        return Err(format!("{} points, residual {:.3} m", r.points_used, r.residual_rms_m));
+        return Err(format!(
+            "{} points, residual {:.3} m",
+            r.points_used, r.residual_rms_m
+        ));
     }
     let (step, _) = platform_step_from_point_transform(&r.transform, &r.covariance);
     if step.x.hypot(step.y) > v.max_offset_m {
@@ -90,8 +99,12 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let guards = [odometry.listener(), descriptors.listener(), keypoints.listener()]
-        .map(|l| waitset.attach_notification(l));
+    let guards = [
+        odometry.listener(),
+        descriptors.listener(),
+        keypoints.listener(),
+    ]
+    .map(|l| waitset.attach_notification(l));
     for g in &guards {
         g.as_ref().map_err(|e| anyhow!("waitset: {e:?}"))?;
     }
@@ -105,11 +118,17 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let mut republish = false;
     loop {
         let run = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_secs(1))
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_secs(1),
+            )
             .map_err(|e| anyhow!("waitset: {e:?}"))?;
         keypoints.drain(|h, kps| {
             if !h.stream.is_end_of_stream() {
-                points.insert(h.stream.stamp_ns, kps.iter().map(|k| [k.x_m as f64, k.y_m as f64]).collect());
+                points.insert(
+                    h.stream.stamp_ns,
+                    kps.iter().map(|k| [k.x_m as f64, k.y_m as f64]).collect(),
+                );
             }
             Ok(())
         })?;
@@ -136,7 +155,10 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
         })?;
         // A descriptor joins the history once its frame is in the graph, so loop edges always
         // find both poses.
-        let ready = pending_descriptors.iter().take_while(|(s, _)| graph.vertex_of(*s).is_some()).count();
+        let ready = pending_descriptors
+            .iter()
+            .take_while(|(s, _)| graph.vertex_of(*s).is_some())
+            .count();
         for (stamp, d) in pending_descriptors.drain(..ready) {
             let found: Vec<LoopCandidate> = match detector.push(stamp, &d) {
                 Ok(c) => c,
@@ -147,7 +169,10 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             };
             for c in found {
                 candidates += 1;
-                let (Some(older), Some(newer)) = (points.get(&c.matched_stamp_ns), points.get(&c.query_stamp_ns)) else {
+                let (Some(older), Some(newer)) = (
+                    points.get(&c.matched_stamp_ns),
+                    points.get(&c.query_stamp_ns),
+                ) else {
                     rejected += 1;
                     continue;
                 };
@@ -180,7 +205,11 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                     }
                     Err(why) => {
                         rejected += 1;
-                        tracing::debug!("loop candidate {} -> {} rejected: {why}", c.matched, c.query);
+                        tracing::debug!(
+                            "loop candidate {} -> {} rejected: {why}",
+                            c.matched,
+                            c.query
+                        );
                     }
                 }
             }
@@ -192,9 +221,21 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             publish_full(&mut trajectory, &graph.trajectory(), last_stamp)?;
             republish = false;
         }
-        let extra = [("loops.candidates", candidates), ("loops.rejected", rejected), ("loops.accepted", accepted)];
-        health.tick(&[&odometry, &descriptors, &keypoints, &trajectory, &loops_out], &extra)?;
-        if odometry.finished() || matches!(run, WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) {
+        let extra = [
+            ("loops.candidates", candidates),
+            ("loops.rejected", rejected),
+            ("loops.accepted", accepted),
+        ];
+        health.tick(
+            &[&odometry, &descriptors, &keypoints, &trajectory, &loops_out],
+            &extra,
+        )?;
+        if odometry.finished()
+            || matches!(
+                run,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            )
+        {
             graph.optimise()?;
             publish_full(&mut trajectory, &graph.trajectory(), last_stamp)?;
             let write = |name: &str, text: String| -> Result<()> {
@@ -206,7 +247,10 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             write("posegraph.g2o", graph.to_g2o())?;
             trajectory.end_of_stream(last_stamp)?;
             loops_out.end_of_stream(last_stamp)?;
-            health.report(&[&odometry, &descriptors, &keypoints, &trajectory, &loops_out], &extra)?;
+            health.report(
+                &[&odometry, &descriptors, &keypoints, &trajectory, &loops_out],
+                &extra,
+            )?;
             tracing::info!("{} poses, {accepted} loop closures ({rejected} of {candidates} candidates rejected)", graph.len());
             return Ok(());
         }
@@ -214,7 +258,11 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
 }
 
 /// The whole trajectory in `map`, from index 0 (it replaces what subscribers had).
-fn publish_full(out: &mut TopicPublisher<Trajectory>, poses: &[PoseStamped], stamp: u64) -> Result<()> {
+fn publish_full(
+    out: &mut TopicPublisher<Trajectory>,
+    poses: &[PoseStamped],
+    stamp: u64,
+) -> Result<()> {
     out.publish_with(stamp, poses.len(), |th, e| {
         th.frame = FRAME_MAP;
         th.first_index = 0;

@@ -6,7 +6,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use egoradar_node::{Pacing, ProcessContext, TopicPublisher};
 use egoradar_recorder::{read_recording_with, ChannelSpec, RecordedMessage};
 use egoradar_types::msg::HasStream;
-use egoradar_types::topics::{parse_service_name, visit_topic, Delivery, Health, Topic, TopicVisitor};
+use egoradar_types::topics::{
+    parse_service_name, visit_topic, Delivery, Health, Topic, TopicVisitor,
+};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -37,8 +39,12 @@ struct ReplayedTopic<T: Topic> {
 impl<T: Topic> Replayed for ReplayedTopic<T> {
     fn publish(&mut self, data: &[u8], stamp_ns: u64) -> Result<()> {
         let (h, e) = (size_of::<T::Header>(), size_of::<T::Element>().max(1));
-        if data.len() < h || (data.len() - h) % e != 0 {
-            bail!("{} bytes do not hold a {} header and whole elements", data.len(), T::header_type_name());
+        if data.len() < h || !(data.len() - h).is_multiple_of(e) {
+            bail!(
+                "{} bytes do not hold a {} header and whole elements",
+                data.len(),
+                T::header_type_name()
+            );
         }
         // SAFETY: the channel's layout was checked against this build's (type names, sizes,
         // alignments) before the first message; the types are plain repr(C) data without
@@ -55,7 +61,11 @@ impl<T: Topic> Replayed for ReplayedTopic<T> {
             out_h.stream_mut().flags = flags;
             // SAFETY: as above; `out` has exactly `count` elements of `e` bytes.
             unsafe {
-                std::ptr::copy_nonoverlapping(data.as_ptr().add(h), out.as_mut_ptr().cast::<u8>(), count * e);
+                std::ptr::copy_nonoverlapping(
+                    data.as_ptr().add(h),
+                    out.as_mut_ptr().cast::<u8>(),
+                    count * e,
+                );
             }
             Ok(())
         })
@@ -80,18 +90,39 @@ impl TopicVisitor for MakePublisher<'_> {
     fn visit<T: Topic>(self) -> Self::Output {
         let ours = ChannelSpec::for_topic::<T>(self.sensor);
         let r = self.recorded;
-        if (r.header_type.as_str(), r.header_size, r.element_type.as_str(), r.element_size)
-            != (ours.header_type.as_str(), ours.header_size, ours.element_type.as_str(), ours.element_size)
-        {
+        if (
+            r.header_type.as_str(),
+            r.header_size,
+            r.element_type.as_str(),
+            r.element_size,
+        ) != (
+            ours.header_type.as_str(),
+            ours.header_size,
+            ours.element_type.as_str(),
+            ours.element_size,
+        ) {
             bail!(
                 "{}: recorded as {}({} B)+{}({} B), this build has {}({} B)+{}({} B)",
-                r.topic, r.header_type, r.header_size, r.element_type, r.element_size,
-                ours.header_type, ours.header_size, ours.element_type, ours.element_size
+                r.topic,
+                r.header_type,
+                r.header_size,
+                r.element_type,
+                r.element_size,
+                ours.header_type,
+                ours.header_size,
+                ours.element_type,
+                ours.element_size
             );
         }
         // Latched topics (the configuration) overflow safely whatever the pacing.
-        let pacing = if T::DELIVERY == Delivery::Latched { Pacing::Live } else { self.pacing };
-        Ok(Box::new(ReplayedTopic { publisher: TopicPublisher::<T>::new(self.node, self.sensor, pacing, 1024)? }))
+        let pacing = if T::DELIVERY == Delivery::Latched {
+            Pacing::Live
+        } else {
+            self.pacing
+        };
+        Ok(Box::new(ReplayedTopic {
+            publisher: TopicPublisher::<T>::new(self.node, self.sensor, pacing, 1024)?,
+        }))
     }
 }
 
@@ -120,7 +151,11 @@ fn remap(name: &str, sensor: &str, topic: &str, rules: &[(String, String)]) -> (
 
 /// Replay `opts.file` into `ctx`'s domain. Publishers are created on the first message of
 /// each channel. A truncated or corrupt file replays what it can and says where it stopped.
-pub fn replay(ctx: &ProcessContext, node: &Node<ipc::Service>, opts: &ReplayOptions) -> Result<ReplayStats> {
+pub fn replay(
+    ctx: &ProcessContext,
+    node: &Node<ipc::Service>,
+    opts: &ReplayOptions,
+) -> Result<ReplayStats> {
     let mut publishers: BTreeMap<String, Box<dyn Replayed>> = BTreeMap::new();
     let mut skipped: BTreeMap<String, String> = BTreeMap::new();
     let mut stats = ReplayStats::default();
@@ -132,22 +167,42 @@ pub fn replay(ctx: &ProcessContext, node: &Node<ipc::Service>, opts: &ReplayOpti
         if failure.is_some() || node.wait(Duration::ZERO).is_err() {
             return;
         }
-        let Some((rec_sensor, rec_topic)) = parse_service_name(m.topic.trim_start_matches('/')) else {
-            skipped.entry(m.topic.clone()).or_insert_with(|| "not an egoradar topic".into());
+        let Some((rec_sensor, rec_topic)) = parse_service_name(m.topic.trim_start_matches('/'))
+        else {
+            skipped
+                .entry(m.topic.clone())
+                .or_insert_with(|| "not an egoradar topic".into());
             return;
         };
-        let selected = if opts.topics.is_empty() { rec_topic != Health::NAME } else { opts.topics.iter().any(|t| t == rec_topic) };
+        let selected = if opts.topics.is_empty() {
+            rec_topic != Health::NAME
+        } else {
+            opts.topics.iter().any(|t| t == rec_topic)
+        };
         if !selected {
             return;
         }
-        let (sensor, topic) = remap(m.topic.trim_start_matches('/'), rec_sensor, rec_topic, &opts.remap);
+        let (sensor, topic) = remap(
+            m.topic.trim_start_matches('/'),
+            rec_sensor,
+            rec_topic,
+            &opts.remap,
+        );
         let key = format!("{sensor}/{topic}");
         if !publishers.contains_key(&key) {
             let made = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
                 .map_err(|e| anyhow!("{}: {e}", m.topic))
                 .and_then(|spec| {
-                    visit_topic(&topic, MakePublisher { node, sensor: &sensor, pacing: ctx.pacing, recorded: &spec })
-                        .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
+                    visit_topic(
+                        &topic,
+                        MakePublisher {
+                            node,
+                            sensor: &sensor,
+                            pacing: ctx.pacing,
+                            recorded: &spec,
+                        },
+                    )
+                    .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
                 });
             match made {
                 Ok(p) => {
@@ -177,7 +232,11 @@ pub fn replay(ctx: &ProcessContext, node: &Node<ipc::Service>, opts: &ReplayOpti
         *stats.per_topic.entry(key).or_default() += 1;
         if last_report.elapsed() >= Duration::from_secs(2) {
             last_report = Instant::now();
-            tracing::info!("replayed {} messages ({:.1} s of sensor time)", stats.messages, last_stamp as f64 * 1e-9);
+            tracing::info!(
+                "replayed {} messages ({:.1} s of sensor time)",
+                stats.messages,
+                last_stamp as f64 * 1e-9
+            );
         }
     })
     .with_context(|| format!("reading {}", opts.file.display()))?;
@@ -188,7 +247,10 @@ pub fn replay(ctx: &ProcessContext, node: &Node<ipc::Service>, opts: &ReplayOpti
         tracing::warn!("skipped {topic}: {why}");
     }
     if let Some((offset, why)) = &report.stopped_at {
-        tracing::warn!("{} is cut short: replayed up to byte {offset} ({why})", opts.file.display());
+        tracing::warn!(
+            "{} is cut short: replayed up to byte {offset} ({why})",
+            opts.file.display()
+        );
     }
     for p in publishers.values_mut() {
         p.end(last_stamp)?;
@@ -219,21 +281,37 @@ pub fn run_cli(
         bail!("--speed must be a positive number");
     }
     let pacing = if max {
-        Pacing::Lossless { deadline: Pacing::DEFAULT_LOSSLESS_DEADLINE }
+        Pacing::Lossless {
+            deadline: Pacing::DEFAULT_LOSSLESS_DEADLINE,
+        }
     } else {
         Pacing::Live
     };
     let ctx = ProcessContext {
         process: "replay".into(),
         sensor: "radar0".into(),
-        domain: egoradar_node::Domain::new(domain.as_deref().unwrap_or(egoradar_node::DEFAULT_DOMAIN))?,
+        domain: egoradar_node::Domain::new(
+            domain.as_deref().unwrap_or(egoradar_node::DEFAULT_DOMAIN),
+        )?,
         pacing,
         run_dir: std::env::current_dir()?,
     };
     let node = ctx.domain.node("replay")?;
-    let opts = ReplayOptions { file, topics, remap, speed: if max { None } else { Some(speed.unwrap_or(1.0)) } };
+    let opts = ReplayOptions {
+        file,
+        topics,
+        remap,
+        speed: if max {
+            None
+        } else {
+            Some(speed.unwrap_or(1.0))
+        },
+    };
     let stats = replay(&ctx, &node, &opts)?;
-    println!("replayed {} messages: {:?}", stats.messages, stats.per_topic);
+    println!(
+        "replayed {} messages: {:?}",
+        stats.messages, stats.per_topic
+    );
     if let Some((offset, why)) = stats.stopped_at {
         println!("the recording stops being readable at byte {offset}: {why}");
     }

@@ -385,7 +385,8 @@ impl<T: Topic> TopicSubscriber<T> {
         *ended |= stream.is_end_of_stream();
         // A topic with several publishers (e.g. the trajectory in `odom` and in `map`) ends
         // when every publisher seen so far has ended.
-        self.finished.set(next_seq.values().all(|&(_, ended)| ended));
+        self.finished
+            .set(next_seq.values().all(|&(_, ended)| ended));
     }
 
     /// True once every publisher seen has sent its end-of-stream message.
