@@ -25,6 +25,7 @@ pub const KNOWN_SERVICES: &[&str] = &[
     "dsp",
     "tracker",
     "matcher",
+    "optimiser",
     "evaluator",
     "recorder",
 ];
