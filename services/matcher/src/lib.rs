@@ -10,10 +10,15 @@
 //! The ROI-correlation grid search of seed 001 will sit beside ICP as `grid_search.rs` and
 //! feed the same [`odometry::Odometry`] integrator.
 
+pub mod grid_search;
 pub mod icp;
 pub mod icp_odometry;
 pub mod odometry;
 
+pub use grid_search::{
+    match_scans, GridMatchOutput, GridMatcher, GridOdometry, GridOdometryConfig, GridResult,
+    GridSearchConfig, GridStatus, Scan, ScanGeometry,
+};
 pub use icp::{IcpConfig, IcpResult, IcpStatus, NeighbourSearch, Point, RobustKernel};
 pub use icp_odometry::{Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError};
 pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
