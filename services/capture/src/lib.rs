@@ -9,14 +9,22 @@
 //! * [`trajectory`]: [`Trajectory`] with [`Stationary`], [`StraightLine`], [`WaypointPath`].
 //! * [`scenes`]: the `pillars` corridor (seed 000) and the `warehouse` flights (seed 001).
 //!
+//! * [`ti_cfg`]: TI mmWave SDK `.cfg` files into a [`RadarConfig`].
+//! * [`dca1000`]: DCA1000 raw `.bin` captures (xWR14xx/16xx/18xx layouts), reader and writer.
+//! * [`dca1000_udp`]: the DCA1000's raw UDP data stream: packet parser, frame reassembler,
+//!   blocking receiver.
+//!
 //! [`Simulator`] ties a radar, a scene and a trajectory together; it renders any frame
 //! independently of the others (deterministic per seed and frame), so frames can be made
 //! in any order or in parallel. No IPC here.
 
+pub mod dca1000;
+pub mod dca1000_udp;
 pub mod phasor;
 pub mod scene;
 pub mod scenes;
 pub mod signal;
+pub mod ti_cfg;
 pub mod trajectory;
 
 #[cfg(test)]
