@@ -904,7 +904,7 @@ impl TiCfg {
                     c.line,
                     "chirpCfg",
                     format!(
-                        "txEnable = {} fires TX {}, not enabled by channelCfg txChannelEn = {} (line {})",
+                        "txEnable = {} fires {}, not enabled by channelCfg txChannelEn = {} (line {})",
                         c.tx_mask,
                         tx_names(c.tx_mask & !self.channel.tx_mask),
                         self.channel.tx_mask,
