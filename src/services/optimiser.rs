@@ -2,7 +2,8 @@
 //! sub-diagonals, seed 001 §2.4), each candidate verified by matching the two frames' keypoints
 //! (ICP; a poor match is rejected), and the SE(2) pose graph of odometry and loop edges,
 //! re-optimised when loops arrive. Publishes the trajectory in `map` and the loop closures;
-//! writes `trajectory.tum`, `trajectory_odometry.tum` and `posegraph.g2o` at the end.
+//! writes `trajectory.tum` (after loop closure) and `posegraph.g2o` at the end; the matcher
+//! writes the odometry before loop closure.
 
 use anyhow::{anyhow, Context, Result};
 use egoradar_matcher::icp::{icp, IcpConfig};
@@ -243,7 +244,6 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                 std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
             };
             write("trajectory.tum", format_tum(&graph.trajectory_tum()))?;
-            write("trajectory_odometry.tum", format_tum(&graph.odometry_tum()))?;
             write("posegraph.g2o", graph.to_g2o())?;
             trajectory.end_of_stream(last_stamp)?;
             loops_out.end_of_stream(last_stamp)?;
