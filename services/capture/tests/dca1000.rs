@@ -57,7 +57,9 @@ impl<T: Copy> Mat<T> {
 }
 
 /// SWRA581 `readDCA1000` for the xWR16xx/xWR18xx/xWR68xx (2 lanes): returns `retVal`,
-/// `numRX` rows of `numChirps * numADCSamples` values.
+/// `numRX` rows of `numChirps * numADCSamples` values. The loop stays literal
+/// (`for i=1:4:fileSize-1`).
+#[allow(clippy::int_plus_one)]
 fn swra581_xwr16xx(
     bytes: &[u8],
     num_adc_samples: usize,
