@@ -341,9 +341,48 @@ struct Pair {
     dist: f64,
 }
 
+/// Position covariances of the points of both sets (e.g. the position block of each Kalman
+/// track's covariance), m². With them, steps 2–5 minimise the Mahalanobis point-to-point
+/// cost Σ w rᵀ (R Σ_p Rᵀ + Σ_q)⁻¹ r (Gauss-Newton on SE(2)) instead of the Euclidean one
+/// (Kabsch): a radar point is known well along its range and poorly across it, and a
+/// pillar tracked at high SNR counts more than a weak, wandering sidelobe. An isotropic
+/// weight is not enough: a point abeam, sharp in range (y) and vague across it (x), would
+/// then pull the forward motion with the confidence of its range.
+#[derive(Debug, Clone, Copy)]
+pub struct PointCovariances<'a> {
+    pub prev: &'a [Matrix2<f64>],
+    pub curr: &'a [Matrix2<f64>],
+}
+
+impl PointCovariances<'_> {
+    fn fits(&self, prev: &[Point], curr: &[Point]) -> bool {
+        let ok = |m: &Matrix2<f64>| {
+            m.iter().all(|v| v.is_finite())
+                && m[(0, 0)] > 0.0
+                && m[(1, 1)] > 0.0
+                && m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)] > 0.0
+        };
+        self.prev.len() == prev.len()
+            && self.curr.len() == curr.len()
+            && self.prev.iter().chain(self.curr).all(ok)
+    }
+}
+
 /// ICP of `prev` (x_k) onto `curr` (x_{k+1}) from the initial guess `initial` (e.g. the
 /// constant-velocity prediction of the point-set motion).
 pub fn icp(prev: &[Point], curr: &[Point], initial: Se2, cfg: &IcpConfig) -> IcpResult {
+    icp_weighted(prev, curr, None, initial, cfg)
+}
+
+/// [`icp`] with the Mahalanobis cost of the points' covariances (see [`PointCovariances`];
+/// ignored when their lengths do not match the points or one is not positive definite).
+pub fn icp_weighted(
+    prev: &[Point],
+    curr: &[Point],
+    covariances: Option<PointCovariances<'_>>,
+    initial: Se2,
+    cfg: &IcpConfig,
+) -> IcpResult {
     if let Some(bad) = screen(prev, curr, initial, cfg) {
         return bad;
     }
@@ -351,6 +390,7 @@ pub fn icp(prev: &[Point], curr: &[Point], initial: Se2, cfg: &IcpConfig) -> Icp
         NeighbourSearch::KdTree => Search::Tree(ImmutableKdTree::new_from_slice(prev)),
         NeighbourSearch::BruteForce => Search::Brute(prev),
     };
+    let covariances = covariances.filter(|v| v.fits(prev, curr));
     run(
         prev,
         curr,
@@ -358,6 +398,7 @@ pub fn icp(prev: &[Point], curr: &[Point], initial: Se2, cfg: &IcpConfig) -> Icp
         cfg,
         Pairing::Nearest(search),
         curr.len(),
+        covariances,
     )
 }
 
@@ -367,6 +408,19 @@ pub fn icp_with_pairs(
     prev: &[Point],
     curr: &[Point],
     pairs: &[(usize, usize)],
+    initial: Se2,
+    cfg: &IcpConfig,
+) -> IcpResult {
+    icp_with_pairs_weighted(prev, curr, pairs, None, initial, cfg)
+}
+
+/// [`icp_with_pairs`] with the Mahalanobis cost of the points' covariances (see
+/// [`PointCovariances`]).
+pub fn icp_with_pairs_weighted(
+    prev: &[Point],
+    curr: &[Point],
+    pairs: &[(usize, usize)],
+    covariances: Option<PointCovariances<'_>>,
     initial: Se2,
     cfg: &IcpConfig,
 ) -> IcpResult {
@@ -382,7 +436,16 @@ pub fn icp_with_pairs(
     if let Some(bad) = screen(prev, curr, initial, cfg) {
         return bad;
     }
-    run(prev, curr, initial, cfg, Pairing::Fixed(pairs), pairs.len())
+    let covariances = covariances.filter(|v| v.fits(prev, curr));
+    run(
+        prev,
+        curr,
+        initial,
+        cfg,
+        Pairing::Fixed(pairs),
+        pairs.len(),
+        covariances,
+    )
 }
 
 /// Input checks shared by both entry points.
@@ -407,7 +470,9 @@ fn run(
     cfg: &IcpConfig,
     pairing: Pairing<'_>,
     n_candidates: usize,
+    covariances: Option<PointCovariances<'_>>,
 ) -> IcpResult {
+    let pair_weight = |p: &Pair| cfg.robust.weight(p.dist);
     let mut total = initial;
     let mut pairs: Vec<Pair> = Vec::with_capacity(n_candidates);
     let mut src: Vec<Point> = Vec::with_capacity(n_candidates);
@@ -424,24 +489,35 @@ fn run(
             status = IcpStatus::TooFewInliers;
             break;
         }
-        // Steps 2–5 on the moved source.
-        src.clear();
-        dst.clear();
-        w.clear();
-        for p in &pairs {
-            src.push(total.transform_point(prev[p.src]));
-            dst.push(curr[p.dst]);
-            w.push(cfg.robust.weight(p.dist));
-        }
-        let Some(step) = kabsch(&src, &dst, Some(&w)) else {
-            status = IcpStatus::NonFinite;
-            break;
+        let (moved, turned) = if let Some(cov) = &covariances {
+            // Steps 2–5 with each pair's covariance: one Gauss-Newton step of the
+            // Mahalanobis cost at the current estimate.
+            let Some(next) = mahalanobis_step(prev, curr, &pairs, cov, &total, &pair_weight) else {
+                status = IcpStatus::NonFinite;
+                break;
+            };
+            let d = next.between(&total);
+            total = next;
+            (d.x.hypot(d.y), d.yaw.abs())
+        } else {
+            // Steps 2–5 on the moved source.
+            src.clear();
+            dst.clear();
+            w.clear();
+            for p in &pairs {
+                src.push(total.transform_point(prev[p.src]));
+                dst.push(curr[p.dst]);
+                w.push(pair_weight(p));
+            }
+            let Some(step) = kabsch(&src, &dst, Some(&w)) else {
+                status = IcpStatus::NonFinite;
+                break;
+            };
+            // Step 6: R_total ← R R_total, t_total ← R t_total + t.
+            total = step.compose(&total);
+            (step.x.hypot(step.y), step.yaw.abs())
         };
-        // Step 6: R_total ← R R_total, t_total ← R t_total + t.
-        total = step.compose(&total);
-        if step.x.hypot(step.y) < cfg.convergence_translation_m
-            && step.yaw.abs() < cfg.convergence_rotation_rad
-        {
+        if moved < cfg.convergence_translation_m && turned < cfg.convergence_rotation_rad {
             converged = true;
             break;
         }
@@ -452,7 +528,10 @@ fn run(
 
     // Final correspondences under the final estimate: residual, covariance and checks.
     correspond(prev, curr, &total, cfg, &pairing, &mut pairs);
-    let (cov, rms) = covariance(prev, &pairs, &total, cfg);
+    let (cov, rms) = match &covariances {
+        Some(c) => mahalanobis_covariance(prev, curr, &pairs, c, &total, &pair_weight),
+        None => covariance(prev, &pairs, &total, cfg, &pair_weight),
+    };
     if status == IcpStatus::Ok {
         let min_inliers = (cfg.min_inlier_fraction * n_candidates as f64).ceil() as usize;
         if pairs.len() < cfg.min_points.max(min_inliers) {
@@ -530,12 +609,18 @@ fn correspond(
 /// Covariance of (t_x, t_y, yaw): σ² (Σ w JᵀJ)⁻¹ with J = [I | ∂(R p)/∂yaw] the Jacobian of
 /// one residual, σ² the weighted residual variance (floored by `point_sigma_m`). Also the
 /// weighted RMS residual.
-fn covariance(prev: &[Point], pairs: &[Pair], total: &Se2, cfg: &IcpConfig) -> (Matrix3<f64>, f64) {
+fn covariance(
+    prev: &[Point],
+    pairs: &[Pair],
+    total: &Se2,
+    cfg: &IcpConfig,
+    pair_weight: &impl Fn(&Pair) -> f64,
+) -> (Matrix3<f64>, f64) {
     let (s, c) = total.yaw.sin_cos();
     let mut a = Matrix3::zeros();
     let (mut swr2, mut sw) = (0.0, 0.0);
     for p in pairs {
-        let w = cfg.robust.weight(p.dist);
+        let w = pair_weight(p);
         let [px, py] = prev[p.src];
         // ∂(R p)/∂yaw = (−s px − c py, c px − s py).
         let (jx, jy) = (-s * px - c * py, c * px - s * py);
@@ -556,6 +641,98 @@ fn covariance(prev: &[Point], pairs: &[Pair], total: &Se2, cfg: &IcpConfig) -> (
     let cov = a
         .try_inverse()
         .map(|ai| var * 0.5 * (ai + ai.transpose()))
+        .unwrap_or_else(Matrix3::identity);
+    (cov, rms)
+}
+
+/// Residual, Jacobian and information of one pair at `total` = (R, t):
+/// r = R p + t − q, J = [I | ∂(R p)/∂yaw], Ω = w (R Σ_p Rᵀ + Σ_q)⁻¹.
+fn mahalanobis_terms(
+    prev: &[Point],
+    curr: &[Point],
+    p: &Pair,
+    cov: &PointCovariances<'_>,
+    total: &Se2,
+    w: f64,
+) -> Option<(Vector2<f64>, nalgebra::Matrix2x3<f64>, Matrix2<f64>)> {
+    let (s, c) = total.yaw.sin_cos();
+    let rot = Matrix2::new(c, -s, s, c);
+    let [px, py] = prev[p.src];
+    let moved = total.transform_point(prev[p.src]);
+    let q = curr[p.dst];
+    let r = Vector2::new(moved[0] - q[0], moved[1] - q[1]);
+    let j = nalgebra::Matrix2x3::new(1.0, 0.0, -s * px - c * py, 0.0, 1.0, c * px - s * py);
+    let sigma = rot * cov.prev[p.src] * rot.transpose() + cov.curr[p.dst];
+    let omega = sigma.try_inverse()? * w;
+    Some((r, j, omega))
+}
+
+/// One Gauss-Newton step of Σ w rᵀ Ω r over (t_x, t_y, yaw), from `total`.
+fn mahalanobis_step(
+    prev: &[Point],
+    curr: &[Point],
+    pairs: &[Pair],
+    cov: &PointCovariances<'_>,
+    total: &Se2,
+    pair_weight: &impl Fn(&Pair) -> f64,
+) -> Option<Se2> {
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
+    for p in pairs {
+        let w = pair_weight(p);
+        if w <= 0.0 {
+            continue;
+        }
+        let (r, j, omega) = mahalanobis_terms(prev, curr, p, cov, total, w)?;
+        let jt_o = j.transpose() * omega;
+        a += jt_o * j;
+        b += jt_o * r;
+    }
+    let delta = -a.try_inverse()? * b;
+    let next = Se2::new(total.x + delta.x, total.y + delta.y, total.yaw + delta.z);
+    se2_finite(&next).then_some(next)
+}
+
+/// Covariance of (t_x, t_y, yaw) under the Mahalanobis cost: (Σ Jᵀ Ω J)⁻¹, inflated by the
+/// normalised cost χ² / dof when the residuals are larger than the covariances claim (never
+/// shrunk below them). Also the weighted RMS residual (Euclidean, m).
+fn mahalanobis_covariance(
+    prev: &[Point],
+    curr: &[Point],
+    pairs: &[Pair],
+    cov: &PointCovariances<'_>,
+    total: &Se2,
+    pair_weight: &impl Fn(&Pair) -> f64,
+) -> (Matrix3<f64>, f64) {
+    let mut a = Matrix3::zeros();
+    let (mut chi2, mut swr2, mut sw, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for p in pairs {
+        let w = pair_weight(p);
+        if w <= 0.0 {
+            continue;
+        }
+        let Some((r, j, omega)) = mahalanobis_terms(prev, curr, p, cov, total, w) else {
+            continue;
+        };
+        a += j.transpose() * omega * j;
+        chi2 += (r.transpose() * omega * r)[0];
+        swr2 += w * p.dist * p.dist;
+        sw += w;
+        n += 1;
+    }
+    if sw <= 0.0 {
+        return (Matrix3::identity(), 0.0);
+    }
+    let rms = (swr2 / sw).sqrt();
+    let dof = 2.0 * n as f64 - 3.0;
+    let scale = if dof > 0.0 {
+        (chi2 / dof).max(1.0)
+    } else {
+        1.0
+    };
+    let cov = a
+        .try_inverse()
+        .map(|ai| scale * 0.5 * (ai + ai.transpose()))
         .unwrap_or_else(Matrix3::identity);
     (cov, rms)
 }

@@ -2,7 +2,10 @@
 //! constant-velocity prediction, converts the point-set motion to the platform step and
 //! integrates it. The part of the matcher process that is not IPC.
 
-use crate::icp::{icp, icp_with_pairs, IcpConfig, IcpConfigError, IcpResult, IcpStatus, Point};
+use crate::icp::{
+    icp_weighted, icp_with_pairs_weighted, IcpConfig, IcpConfigError, IcpResult, IcpStatus, Point,
+    PointCovariances,
+};
 use crate::odometry::{
     platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
     Twist,
@@ -34,6 +37,11 @@ pub struct MatcherConfig {
     /// Until the first valid step, use tentative tracks too: confirmation takes M frames
     /// during which the platform already moves, and a step lost then is never recovered.
     pub bootstrap_with_tentative: bool,
+    /// Match with the Mahalanobis cost of the tracks' position covariances (see
+    /// [`crate::icp::PointCovariances`]): the tracker's noise model (SNR, range, azimuth)
+    /// then decides how much each point counts and in which direction, not the count of
+    /// points.
+    pub weight_by_track_covariance: bool,
 }
 
 impl Default for MatcherConfig {
@@ -45,6 +53,7 @@ impl Default for MatcherConfig {
             include_coasting: false,
             constant_velocity_prior: true,
             bootstrap_with_tentative: true,
+            weight_by_track_covariance: true,
         }
     }
 }
@@ -64,6 +73,8 @@ struct Frame {
     stamp_ns: u64,
     points: Vec<Point>,
     ids: Vec<u32>,
+    /// Position covariance of each point, m² (empty: unknown, Euclidean ICP).
+    var: Vec<nalgebra::Matrix2<f64>>,
 }
 
 /// One step's result: what to publish, and the raw ICP result for diagnostics.
@@ -121,6 +132,7 @@ impl IcpOdometry {
         let mut frame = std::mem::take(&mut self.scratch);
         frame.points.clear();
         frame.ids.clear();
+        frame.var.clear();
         let bootstrapping = self.cfg.bootstrap_with_tentative && self.odo.twist().is_none();
         for t in tracks {
             let usable = t.state == TRACK_CONFIRMED
@@ -129,6 +141,13 @@ impl IcpOdometry {
             if usable {
                 frame.points.push([t.x_m as f64, t.y_m as f64]);
                 frame.ids.push(t.id);
+                let c = &t.covariance;
+                frame.var.push(nalgebra::Matrix2::new(
+                    c[0] as f64,
+                    c[1] as f64,
+                    c[4] as f64,
+                    c[5] as f64,
+                ));
             }
         }
         frame.stamp_ns = stamp_ns;
@@ -147,6 +166,7 @@ impl IcpOdometry {
         frame.points.clear();
         frame.points.extend_from_slice(points);
         frame.ids.clear();
+        frame.var.clear();
         if let Some(ids) = ids.filter(|ids| ids.len() == points.len()) {
             frame.ids.extend_from_slice(ids);
         }
@@ -175,6 +195,15 @@ impl IcpOdometry {
             egoradar_types::Se2::IDENTITY
         };
 
+        // Unusable covariances (not positive definite) fall back to Euclidean ICP inside.
+        let weighted = self.cfg.weight_by_track_covariance
+            && !prev.var.is_empty()
+            && prev.var.len() == prev.points.len()
+            && frame.var.len() == frame.points.len();
+        let variances = weighted.then_some(PointCovariances {
+            prev: &prev.var,
+            curr: &frame.var,
+        });
         let mut used_track_ids = false;
         let mut result = None;
         if self.cfg.correspondence == Correspondence::TrackIds && !prev.ids.is_empty() {
@@ -192,17 +221,25 @@ impl IcpOdometry {
                 .collect();
             if pairs.len() >= self.cfg.icp.min_points {
                 used_track_ids = true;
-                result = Some(icp_with_pairs(
+                result = Some(icp_with_pairs_weighted(
                     &prev.points,
                     &frame.points,
                     &pairs,
+                    variances,
                     initial,
                     &self.cfg.icp,
                 ));
             }
         }
-        let result =
-            result.unwrap_or_else(|| icp(&prev.points, &frame.points, initial, &self.cfg.icp));
+        let result = result.unwrap_or_else(|| {
+            icp_weighted(
+                &prev.points,
+                &frame.points,
+                variances,
+                initial,
+                &self.cfg.icp,
+            )
+        });
         if result.status != IcpStatus::Ok {
             tracing::debug!(status = ?result.status, points = frame.points.len(), "ICP step invalid, constant-velocity fallback");
         }

@@ -3,7 +3,7 @@
 //! static-world Doppler, multipath ghosts at 6 km/h. The estimate must stay close to truth.
 
 use egoradar_matcher::{Correspondence, IcpOdometry, MatcherConfig};
-use egoradar_tracker::{EgoMotion, Tracker, TrackerConfig};
+use egoradar_tracker::{DopplerConfig, EgoMotion, Tracker, TrackerConfig};
 use egoradar_types::msg::Detection;
 use egoradar_types::Se2;
 use rand::{Rng, SeedableRng};
@@ -33,7 +33,20 @@ fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, correspondence: Corre
         Normal::new(0.0, 0.004).unwrap(),
     );
     let nd = Normal::new(0.0, 0.03).unwrap();
-    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    // The tracker is told the noise drawn here. These detections claim 20 dB SNR but carry
+    // several times the Cramér–Rao spread in range and Doppler, so the SNR-scaled default
+    // would gate the true returns out.
+    let mut tracker = Tracker::new(TrackerConfig {
+        snr_scaling: false,
+        range_sigma_m: 0.01,
+        azimuth_sigma_rad: 0.004,
+        doppler: DopplerConfig {
+            sigma_mps: 0.03,
+            ..DopplerConfig::default()
+        },
+        ..TrackerConfig::default()
+    })
+    .unwrap();
     let mut matcher = IcpOdometry::new(MatcherConfig {
         correspondence,
         ..MatcherConfig::default()

@@ -21,9 +21,16 @@ pub enum Association {
 #[serde(deny_unknown_fields, default)]
 pub struct DopplerConfig {
     pub enabled: bool,
-    /// Standard deviation of a measured radial velocity, m/s.
+    /// Standard deviation of a measured radial velocity whose SNR is unknown or low
+    /// (resolution-limited), m/s. With `snr_scaling` it shrinks with SNR down to
+    /// `sigma_floor_mps`.
     pub sigma_mps: f64,
-    /// Standard deviation of the ego-velocity estimate projected on a line of sight, m/s.
+    /// Least radial-velocity sigma of a strong detection: platform acceleration and
+    /// vibration within a frame, m/s.
+    pub sigma_floor_mps: f64,
+    /// Standard deviation of an ego velocity given by the caller (odometry, a frame old),
+    /// projected on a line of sight, m/s. An ego velocity estimated from the frame's own
+    /// Doppler carries its covariance instead.
     pub ego_sigma_mps: f64,
     /// A detection is inconsistent when |residual| exceeds this many combined sigmas.
     pub gate_sigmas: f64,
@@ -42,6 +49,7 @@ impl Default for DopplerConfig {
         Self {
             enabled: true,
             sigma_mps: 0.05,
+            sigma_floor_mps: 0.005,
             ego_sigma_mps: 0.05,
             gate_sigmas: 4.0,
             unambiguous_velocity_mps: 0.0,
@@ -58,12 +66,29 @@ pub struct TrackerConfig {
     pub association: Association,
     /// Chi-square gate on the squared Mahalanobis distance (2 dof: 9.21 is 99 %).
     pub gate_chi2: f64,
-    /// Range standard deviation of one detection, m.
+    /// Range standard deviation of one detection whose SNR is unknown or low: a uniform
+    /// spread over one resolution cell, c/2B/√12, m.
     pub range_sigma_m: f64,
-    /// Azimuth standard deviation at boresight, rad; it grows as 1/cos(azimuth).
+    /// Azimuth standard deviation at boresight of such a detection (beamwidth/√12), rad; it
+    /// grows as 1/cos(azimuth).
     pub azimuth_sigma_rad: f64,
+    /// Scale the range, azimuth and Doppler sigmas of each detection by its SNR as the
+    /// Cramér–Rao bound, σ = cell·√6/(2π√SNR), between the floors below and the values
+    /// above (see [`crate::noise`]).
+    pub snr_scaling: bool,
+    /// Least range sigma of a strong detection: peak-interpolation bias of the windowed
+    /// range FFT and range migration within a frame, about a tenth of a cell, m.
+    pub range_sigma_floor_m: f64,
+    /// Least azimuth sigma of a strong detection: array phase calibration and angle-grid
+    /// interpolation, about a hundredth of the beamwidth, rad.
+    pub azimuth_sigma_floor_rad: f64,
     /// Floor on cos(azimuth) in that growth, so the edge of the field of view stays finite.
     pub azimuth_cos_floor: f64,
+    /// Field of view: detections farther than this from boresight (|azimuth|, radar frame)
+    /// are not used at all. Beyond ±60° the beam of a uniform row is more than twice as wide
+    /// as at boresight, the angle estimate is pulled towards endfire by the edge of the scan
+    /// (measured: 0.1–0.2 rad past 75°) and beamformer artefacts pile up at ±90°, rad.
+    pub max_abs_azimuth_rad: f64,
     /// Floor on each Cartesian measurement sigma, m (keeps S invertible at zero range).
     pub min_position_sigma_m: f64,
     /// White-acceleration process noise (discrete white noise acceleration), m/s².
@@ -102,8 +127,12 @@ impl Default for TrackerConfig {
             gate_chi2: 9.21,
             range_sigma_m: 0.0127,
             azimuth_sigma_rad: 0.048,
+            snr_scaling: true,
+            range_sigma_floor_m: 0.0044,
+            azimuth_sigma_floor_rad: 0.0017,
             azimuth_cos_floor: 0.25,
-            min_position_sigma_m: 0.005,
+            max_abs_azimuth_rad: std::f64::consts::FRAC_PI_3,
+            min_position_sigma_m: 0.001,
             accel_sigma_mps2: 1.0,
             initial_velocity_sigma_mps: 2.0,
             initial_static_velocity_sigma_mps: 0.3,
@@ -132,21 +161,28 @@ pub struct TrackerConfigError {
 
 /// A quantisation-like spread: a value uniform over one resolution cell has σ = cell/√12.
 const SIGMA_PER_RESOLUTION: f64 = 0.288_675_134_594_812_9;
+/// Floors on the SNR-scaled sigmas, as fractions of the resolution cell (see the fields).
+const RANGE_FLOOR_PER_CELL: f64 = 0.1;
+const AZIMUTH_FLOOR_PER_CELL: f64 = 0.01;
+const DOPPLER_FLOOR_PER_CELL: f64 = 0.03;
 
 impl TrackerConfig {
     /// Defaults with the measurement noise and Doppler wrap derived from a radar.
     pub fn from_radar(radar: &RadarConfig) -> Self {
         let mut c = Self {
             range_sigma_m: radar.range_resolution_m() * SIGMA_PER_RESOLUTION,
+            range_sigma_floor_m: radar.range_resolution_m() * RANGE_FLOOR_PER_CELL,
             sensor_x_m: radar.mount.x_m,
             sensor_y_m: radar.mount.y_m,
             ..Self::default()
         };
         if let Some(res) = azimuth_resolution_rad(radar) {
             c.azimuth_sigma_rad = res * SIGMA_PER_RESOLUTION;
+            c.azimuth_sigma_floor_rad = res * AZIMUTH_FLOOR_PER_CELL;
         }
         c.doppler.unambiguous_velocity_mps = radar.max_velocity_mps();
         c.doppler.sigma_mps = (radar.velocity_resolution_mps() * SIGMA_PER_RESOLUTION).max(0.01);
+        c.doppler.sigma_floor_mps = radar.velocity_resolution_mps() * DOPPLER_FLOOR_PER_CELL;
         c
     }
 
@@ -183,7 +219,11 @@ impl TrackerConfig {
             self.initial_static_velocity_sigma_mps,
         )?;
         pos("max_gap_s", self.max_gap_s)?;
+        pos("max_abs_azimuth_rad", self.max_abs_azimuth_rad)?;
         pos("doppler.sigma_mps", self.doppler.sigma_mps)?;
+        pos("range_sigma_floor_m", self.range_sigma_floor_m)?;
+        pos("azimuth_sigma_floor_rad", self.azimuth_sigma_floor_rad)?;
+        pos("doppler.sigma_floor_mps", self.doppler.sigma_floor_mps)?;
         pos("doppler.gate_sigmas", self.doppler.gate_sigmas)?;
         if !(0.0..=1.0).contains(&self.doppler.min_inlier_fraction) {
             return Err(TrackerConfigError {

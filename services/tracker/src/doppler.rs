@@ -4,6 +4,8 @@
 //! ghosts out. Yaw rate is not observable from one radar's Doppler alone.
 
 use crate::config::TrackerConfig;
+use crate::noise::detection_noise;
+use crate::tracker::in_field_of_view;
 use egoradar_types::msg::Detection;
 
 /// A Doppler-only velocity estimate.
@@ -11,7 +13,7 @@ use egoradar_types::msg::Detection;
 pub struct DopplerVelocity {
     pub vx_mps: f64,
     pub vy_mps: f64,
-    /// Covariance of (vx, vy): σ_d² (AᵀA)⁻¹ over the inliers. Large across the lines of
+    /// Covariance of (vx, vy): (Aᵀ W A)⁻¹ over the inliers, W = 1/σ_d² per detection. Large across the lines of
     /// sight when they span a narrow sector.
     pub covariance: [[f64; 2]; 2],
     pub inliers: usize,
@@ -26,33 +28,34 @@ pub fn estimate_sensor_velocity(
     cfg: &TrackerConfig,
     dets: &[Detection],
 ) -> Option<DopplerVelocity> {
-    let rows: Vec<([f64; 2], f64)> = dets
+    // (line of sight, radial velocity, its sigma from the detection's SNR)
+    let rows: Vec<([f64; 2], f64, f64)> = dets
         .iter()
+        .filter(|d| in_field_of_view(cfg, d))
         .filter_map(|d| {
             let (dx, dy) = (d.x_m as f64 - cfg.sensor_x_m, d.y_m as f64 - cfg.sensor_y_m);
             let rho = dx.hypot(dy);
             let vr = d.radial_velocity_mps as f64;
-            (rho.is_finite() && rho > 1e-3 && vr.is_finite()).then(|| ([dx / rho, dy / rho], vr))
+            let sv = detection_noise(cfg, d).radial_velocity_mps;
+            (rho.is_finite() && rho > 1e-3 && vr.is_finite())
+                .then(|| ([dx / rho, dy / rho], vr, sv))
         })
         .collect();
     let n = rows.len();
     if n < 3 {
         return None;
     }
-    let gate = cfg.doppler.gate_sigmas * cfg.doppler.sigma_mps;
+    let gates = cfg.doppler.gate_sigmas;
     let vmax = cfg.doppler.unambiguous_velocity_mps;
-    let residual = |v: [f64; 2], (u, vr): &([f64; 2], f64)| {
+    let residual = |v: [f64; 2], (u, vr, _): &([f64; 2], f64, f64)| {
         let mut r = vr + u[0] * v[0] + u[1] * v[1];
         if vmax > 0.0 {
             r = (r + vmax).rem_euclid(2.0 * vmax) - vmax;
         }
         r
     };
-    let count = |v: [f64; 2]| {
-        rows.iter()
-            .filter(|row| residual(v, row).abs() <= gate)
-            .count()
-    };
+    let inlier = |v: [f64; 2], row: &([f64; 2], f64, f64)| residual(v, row).abs() <= gates * row.2;
+    let count = |v: [f64; 2]| rows.iter().filter(|row| inlier(v, row)).count();
 
     // xorshift: the same detections always give the same answer.
     let mut state: u64 = 0x9E37_79B9_7F4A_7C15 ^ n as u64;
@@ -65,7 +68,7 @@ pub fn estimate_sensor_velocity(
     let mut best: Option<([f64; 2], usize)> = None;
     for _ in 0..HYPOTHESES.min(n * (n - 1) / 2) {
         let (a, b) = (next(), next());
-        let ((ua, ra), (ub, rb)) = (rows[a], rows[b]);
+        let ((ua, ra, _), (ub, rb, _)) = (rows[a], rows[b]);
         // [ua; ub] v = −[ra; rb]
         let det = ua[0] * ub[1] - ua[1] * ub[0];
         if det.abs() < 0.05 {
@@ -81,18 +84,19 @@ pub fn estimate_sensor_velocity(
         }
     }
     let (mut v, _) = best?;
-    // Two least-squares refits on the inliers of the current estimate.
+    // Two weighted least-squares refits (w = 1/σ²) on the inliers of the current estimate.
     for _ in 0..2 {
         let (mut a, mut b) = ([[0.0; 2]; 2], [0.0; 2]);
-        for row in rows.iter().filter(|row| residual(v, row).abs() <= gate) {
-            let (u, _) = row;
+        for row in rows.iter().filter(|row| inlier(v, row)) {
+            let (u, _, sv) = row;
+            let w = 1.0 / (sv * sv);
             // Unwrapped target consistent with the current estimate.
             let target = -(u[0] * v[0] + u[1] * v[1]) + residual(v, row);
             for i in 0..2 {
                 for j in 0..2 {
-                    a[i][j] += u[i] * u[j];
+                    a[i][j] += w * u[i] * u[j];
                 }
-                b[i] -= u[i] * target;
+                b[i] -= w * u[i] * target;
             }
         }
         let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
@@ -106,22 +110,27 @@ pub fn estimate_sensor_velocity(
     }
     let inliers = count(v);
     let needed = ((cfg.doppler.min_inlier_fraction * n as f64).ceil() as usize).max(3);
+    // Covariance (Aᵀ W A)⁻¹ over the inliers.
     let mut a = [[0.0; 2]; 2];
-    for (u, _) in rows.iter().filter(|row| residual(v, row).abs() <= gate) {
+    let mut unweighted = [[0.0; 2]; 2];
+    for (u, _, sv) in rows.iter().filter(|row| inlier(v, row)) {
+        let w = 1.0 / (sv * sv);
         for i in 0..2 {
             for j in 0..2 {
-                a[i][j] += u[i] * u[j];
+                a[i][j] += w * u[i] * u[j];
+                unweighted[i][j] += u[i] * u[j];
             }
         }
     }
     let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
-    if det.is_nan() || det <= 1e-12 {
+    // Geometry check on the unweighted normal matrix (lines of sight spanning a sector).
+    let det_geometry = unweighted[0][0] * unweighted[1][1] - unweighted[0][1] * unweighted[1][0];
+    if det.is_nan() || det <= 0.0 || det_geometry.is_nan() || det_geometry <= 1e-12 {
         return None;
     }
-    let s2 = cfg.doppler.sigma_mps * cfg.doppler.sigma_mps;
     let covariance = [
-        [s2 * a[1][1] / det, -s2 * a[0][1] / det],
-        [-s2 * a[1][0] / det, s2 * a[0][0] / det],
+        [a[1][1] / det, -a[0][1] / det],
+        [-a[1][0] / det, a[0][0] / det],
     ];
     (inliers >= needed && v[0].is_finite() && v[1].is_finite()).then_some(DopplerVelocity {
         vx_mps: v[0],

@@ -21,10 +21,13 @@ pub mod assoc;
 pub mod config;
 pub mod doppler;
 pub mod kalman;
+pub mod noise;
 pub mod tracker;
 
 pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
 pub use doppler::{estimate_sensor_velocity, DopplerVelocity};
+pub use noise::{detection_noise, DetectionNoise};
 pub use tracker::{
-    doppler_residual, measurement_covariance, EgoMotion, FrameStats, Tracker, TrackerError,
+    doppler_residual, in_field_of_view, measurement_covariance, EgoMotion, FrameStats, Tracker,
+    TrackerError,
 };

@@ -7,6 +7,7 @@ use crate::assoc::{global_nearest_neighbour, nearest_neighbour, Gated};
 use crate::config::{Association, TrackerConfig, TrackerConfigError};
 use crate::doppler::estimate_sensor_velocity;
 use crate::kalman::{self, Cv};
+use crate::noise::detection_noise;
 use egoradar_types::msg::{Detection, Track, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use nalgebra::{Matrix2, Vector2};
 
@@ -49,6 +50,8 @@ pub struct FrameStats {
     pub detections: u32,
     /// Skipped: NaN or infinite position.
     pub non_finite: u32,
+    /// Skipped: outside the field of view (`max_abs_azimuth_rad`).
+    pub outside_fov: u32,
     /// Skipped: radial velocity inconsistent with a static world (ghosts, movers).
     pub doppler_rejected: u32,
     /// Unassigned but too weak to start a track.
@@ -206,6 +209,10 @@ impl Tracker {
             let (x, y) = (d.x_m as f64, d.y_m as f64);
             if !(x.is_finite() && y.is_finite()) {
                 stats.non_finite += 1;
+                continue;
+            }
+            if !in_field_of_view(&self.cfg, d) {
+                stats.outside_fov += 1;
                 continue;
             }
             if let Some(e) = ego {
@@ -378,7 +385,12 @@ impl Tracker {
             return true;
         };
         let dc = &self.cfg.doppler;
-        let mut var = dc.sigma_mps * dc.sigma_mps + dc.ego_sigma_mps * dc.ego_sigma_mps;
+        let sv = detection_noise(&self.cfg, d).radial_velocity_mps;
+        let mut var = sv * sv;
+        if ego_cov.is_none() {
+            // Given by the caller: its own uncertainty is not known here.
+            var += dc.ego_sigma_mps * dc.ego_sigma_mps;
+        }
         if let Some(c) = ego_cov {
             let (dx, dy) = (
                 d.x_m as f64 - self.cfg.sensor_x_m,
@@ -435,6 +447,17 @@ fn window_mask(n: u32) -> u32 {
     }
 }
 
+/// Whether a detection is inside the tracker's field of view: |azimuth| (radar frame, or
+/// the bearing from the sensor position if the azimuth is missing) ≤ `max_abs_azimuth_rad`.
+pub fn in_field_of_view(cfg: &TrackerConfig, d: &Detection) -> bool {
+    let az = if d.azimuth_rad.is_finite() {
+        d.azimuth_rad as f64
+    } else {
+        (d.y_m as f64 - cfg.sensor_y_m).atan2(d.x_m as f64 - cfg.sensor_x_m)
+    };
+    az.abs() <= cfg.max_abs_azimuth_rad
+}
+
 /// Measured minus expected radial velocity of a detection under the static-world hypothesis
 /// (wrapped into the Doppler ambiguity interval), or `None` if it cannot be formed.
 pub fn doppler_residual(cfg: &TrackerConfig, d: &Detection, ego: &EgoMotion) -> Option<f64> {
@@ -459,8 +482,10 @@ pub fn doppler_residual(cfg: &TrackerConfig, d: &Detection, ego: &EgoMotion) -> 
 }
 
 /// Cartesian measurement covariance of one detection: J diag(σ_R², σ_θ²) Jᵀ, with J the
-/// Jacobian of (R cos φ, R sin φ) and σ_θ widened off boresight as 1/cos θ.
+/// Jacobian of (R cos φ, R sin φ), σ_R and σ_θ from the detection's SNR (see
+/// [`crate::noise`]) and σ_θ widened off boresight as 1/cos θ.
 pub fn measurement_covariance(cfg: &TrackerConfig, d: &Detection) -> Matrix2<f64> {
+    let noise = detection_noise(cfg, d);
     let (dx, dy) = (d.x_m as f64 - cfg.sensor_x_m, d.y_m as f64 - cfg.sensor_y_m);
     let rho = dx.hypot(dy);
     let phi = dy.atan2(dx);
@@ -469,10 +494,10 @@ pub fn measurement_covariance(cfg: &TrackerConfig, d: &Detection) -> Matrix2<f64
     } else {
         phi
     };
-    let s_theta = cfg.azimuth_sigma_rad / theta.cos().abs().max(cfg.azimuth_cos_floor);
+    let s_theta = noise.azimuth_rad / theta.cos().abs().max(cfg.azimuth_cos_floor);
     let (s, c) = phi.sin_cos();
     let j = Matrix2::new(c, -rho * s, s, rho * c);
-    let d2 = Matrix2::new(cfg.range_sigma_m.powi(2), 0.0, 0.0, s_theta * s_theta);
+    let d2 = Matrix2::new(noise.range_m.powi(2), 0.0, 0.0, s_theta * s_theta);
     let mut r = j * d2 * j.transpose();
     let floor = cfg.min_position_sigma_m * cfg.min_position_sigma_m;
     r[(0, 0)] += floor;

@@ -170,6 +170,8 @@ fn crossing_targets_keep_identities_with_gnn() {
 fn ghost_run(doppler: bool) -> (usize, bool) {
     let mut cfg = TrackerConfig::default();
     cfg.doppler.enabled = doppler;
+    // The ghost ends up 64° off boresight; the field-of-view gate is not what is tested.
+    cfg.max_abs_azimuth_rad = std::f64::consts::FRAC_PI_2;
     let mut tr = Tracker::new(cfg).unwrap();
     let v = 6.0 / 3.6;
     let ego = EgoMotion {
@@ -286,7 +288,12 @@ fn static_scene_tracks_converge_to_minus_ego_velocity() {
 #[test]
 fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
     // No ego-velocity is given at all: the tracker estimates it from the frame's Doppler.
-    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    // The ghost passes 60° off boresight; the field-of-view gate is not what is tested.
+    let mut tr = Tracker::new(TrackerConfig {
+        max_abs_azimuth_rad: std::f64::consts::FRAC_PI_2,
+        ..TrackerConfig::default()
+    })
+    .unwrap();
     let ego = EgoMotion {
         vx_mps: 6.0 / 3.6,
         ..Default::default()
