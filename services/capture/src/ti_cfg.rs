@@ -1287,13 +1287,15 @@ pub fn write_cfg(radar: &RadarConfig, device: Device) -> Result<String, CfgError
     Ok(s)
 }
 
-/// Shortest decimal that parses back to the same f64.
+/// A decimal with at most 9 fractional digits, trailing zeros dropped (`8.8`, not
+/// `8.800000000000004`).
 fn fmt_num(v: f64) -> String {
-    let s = format!("{v}");
-    if s.contains('e') {
-        format!("{v:.12}")
+    let s = format!("{v:.9}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
     } else {
-        s
+        s.to_string()
     }
 }
 
