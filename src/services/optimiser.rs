@@ -23,6 +23,14 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 /// How a loop candidate is verified.
+///
+/// A descriptor match only says two frames look alike. In aisles of shelving the views
+/// repeat: the same aisle flown the other way, or the neighbouring aisle, look like a revisit
+/// and ICP between the two keypoint sets happily reports a small offset for them. What tells
+/// them apart is the estimate itself: dead reckoning plus the loops closed so far put the two
+/// frames 180° or an aisle pitch apart, far beyond what the odometry can have drifted. So ICP
+/// starts from the estimated relative pose, and the match is accepted only when it agrees
+/// with the estimate within the drift the odometry can have accumulated.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Verification {
@@ -33,6 +41,24 @@ pub struct Verification {
     pub max_residual_m: f64,
     /// A revisit is a nearby place: a verified offset larger than this is rejected, m.
     pub max_offset_m: f64,
+    /// Start ICP from the two frames' relative pose in the current estimate (odometry and
+    /// the loops closed so far) instead of the identity.
+    pub initial_from_estimate: bool,
+    /// A candidate whose estimated heading change exceeds this is not matched: the radar's
+    /// field of view (±60° of useful gain on the IWR1443) cannot overlap much beyond it, deg.
+    pub max_estimated_heading_change_deg: f64,
+    /// Largest disagreement of the verified pose with the estimated one, in yaw (deg) and in
+    /// translation (m): the odometry's drift between the two frames. The default allows ~3σ
+    /// of the grid search's yaw random walk over a few hundred frames (0.25°/frame) and a
+    /// translation drift below half the pitch at which shelving aisles repeat (3.5 m).
+    pub max_yaw_disagreement_deg: f64,
+    pub max_translation_disagreement_m: f64,
+    /// Loop edge covariance: the ICP covariance times this factor (ICP's covariance assumes
+    /// independent, correctly paired points; CFAR keypoints are neither) ...
+    pub covariance_scale: f64,
+    /// ... floored at these standard deviations, m and deg.
+    pub min_sigma_m: f64,
+    pub min_sigma_deg: f64,
 }
 
 impl Default for Verification {
@@ -45,8 +71,24 @@ impl Default for Verification {
             min_points: 12,
             max_residual_m: 0.25,
             max_offset_m: 2.0,
+            initial_from_estimate: true,
+            max_estimated_heading_change_deg: 60.0,
+            max_yaw_disagreement_deg: 15.0,
+            max_translation_disagreement_m: 1.5,
+            covariance_scale: 10.0,
+            min_sigma_m: 0.05,
+            min_sigma_deg: 0.5,
         }
     }
+}
+
+/// A verified loop: the newer frame's pose in the older frame's `base_link`, its covariance,
+/// the ICP residual and the points used.
+struct Verified {
+    delta: Se2,
+    covariance: [f64; 9],
+    residual_m: f64,
+    points: u32,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -64,14 +106,28 @@ pub fn parse(section: toml::Table) -> Result<OptimiserSection> {
     Ok(s)
 }
 
-/// Match the keypoints of the older frame against the newer one; the newer frame's pose in
-/// the older frame's `base_link`, or why not.
+/// Match the keypoints of the older frame against the newer one, starting from `estimate`
+/// (the newer frame's pose in the older frame's `base_link` as the graph has it now); the
+/// verified pose and its covariance, or why not.
 fn verify(
     older: &[[f64; 2]],
     newer: &[[f64; 2]],
+    estimate: Se2,
     v: &Verification,
-) -> Result<(Se2, f64, u32), String> {
-    let r = icp(older, newer, Se2::IDENTITY, &v.icp);
+) -> Result<Verified, String> {
+    if estimate.yaw.abs() > v.max_estimated_heading_change_deg.to_radians() {
+        return Err(format!(
+            "estimated heading change {:.0}°",
+            estimate.yaw.to_degrees()
+        ));
+    }
+    let initial = if v.initial_from_estimate {
+        // ICP estimates the point transform, the inverse of the platform step.
+        estimate.inverse()
+    } else {
+        Se2::IDENTITY
+    };
+    let r = icp(older, newer, initial, &v.icp);
     if !r.is_valid() {
         return Err(format!("{:?}", r.status));
     }
@@ -81,11 +137,45 @@ fn verify(
             r.points_used, r.residual_rms_m
         ));
     }
-    let (step, _) = platform_step_from_point_transform(&r.transform, &r.covariance);
+    let (step, cov) = platform_step_from_point_transform(&r.transform, &r.covariance);
     if step.x.hypot(step.y) > v.max_offset_m {
         return Err(format!("offset {:.2} m", step.x.hypot(step.y)));
     }
-    Ok((step, r.residual_rms_m, r.points_used))
+    let off = estimate.inverse().compose(&step);
+    if off.yaw.abs() > v.max_yaw_disagreement_deg.to_radians()
+        || off.x.hypot(off.y) > v.max_translation_disagreement_m
+    {
+        return Err(format!(
+            "disagrees with the estimate by ({:.2} m, {:.1}°)",
+            off.x.hypot(off.y),
+            off.yaw.to_degrees()
+        ));
+    }
+    let mut c = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            c[3 * i + j] = cov[(i, j)] * v.covariance_scale;
+        }
+    }
+    let floor = [
+        v.min_sigma_m.powi(2),
+        v.min_sigma_m.powi(2),
+        v.min_sigma_deg.to_radians().powi(2),
+    ];
+    for (i, f) in floor.iter().enumerate() {
+        if !(c[4 * i].is_finite() && c[4 * i] >= *f) {
+            c[4 * i] = *f;
+        }
+    }
+    if !c.iter().all(|x| x.is_finite()) {
+        c = [floor[0], 0.0, 0.0, 0.0, floor[1], 0.0, 0.0, 0.0, floor[2]];
+    }
+    Ok(Verified {
+        delta: step,
+        covariance: c,
+        residual_m: r.residual_rms_m,
+        points: r.points_used,
+    })
 }
 
 pub fn run(settings: OptimiserSection) -> Result<()> {
@@ -177,8 +267,23 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                     rejected += 1;
                     continue;
                 };
-                match verify(older, newer, &settings.verification) {
-                    Ok((delta, residual, used)) => {
+                let estimate = match (
+                    graph.vertex_of(c.matched_stamp_ns),
+                    graph.vertex_of(c.query_stamp_ns),
+                ) {
+                    (Some(a), Some(b)) => {
+                        let v = &graph.graph().vertices;
+                        v[a].pose.inverse().compose(&v[b].pose)
+                    }
+                    _ => Se2::IDENTITY,
+                };
+                match verify(older, newer, estimate, &settings.verification) {
+                    Ok(Verified {
+                        delta,
+                        covariance,
+                        residual_m: residual,
+                        points: used,
+                    }) => {
                         let lc = LoopClosure {
                             from_seq: c.matched as u64,
                             to_seq: c.query as u64,
@@ -187,26 +292,33 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                             dx_m: delta.x,
                             dy_m: delta.y,
                             dyaw_rad: delta.yaw,
-                            covariance: [0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.1],
+                            covariance,
                             score: 1.0 - residual / settings.verification.max_residual_m,
                         };
                         graph.add_loop(&lc)?;
                         loops_out.publish_copy(Default::default(), &[lc])?;
                         accepted += 1;
                         tracing::info!(
-                            "loop {} -> {} (run {}, δ {:.3}) verified with {used} points: ({:.2}, {:.2}, {:.1}°)",
+                            "loop {} -> {} (run {}, δ {:.3}) verified with {used} points: ({:.2}, {:.2}, {:.1}°), σ ({:.2} m, {:.2} m, {:.2}°)",
                             c.matched,
                             c.query,
                             c.run_length,
                             c.similarity,
                             delta.x,
                             delta.y,
-                            delta.yaw.to_degrees()
+                            delta.yaw.to_degrees(),
+                            covariance[0].sqrt(),
+                            covariance[4].sqrt(),
+                            covariance[8].sqrt().to_degrees()
                         );
+                        // Close it now, so the next candidate is checked against an
+                        // estimate with this drift removed.
+                        graph.optimise()?;
+                        republish = true;
                     }
                     Err(why) => {
                         rejected += 1;
-                        tracing::debug!(
+                        tracing::info!(
                             "loop candidate {} -> {} rejected: {why}",
                             c.matched,
                             c.query
