@@ -429,16 +429,19 @@ impl ScanGeometry {
 }
 
 /// One frame's range-azimuth map prepared for matching: normalised values (see
-/// [`Intensity`]), padded by one row and one column so that bilinear interpolation reads its
-/// four cells without edge cases. Reloading a scan of the same shape does not allocate.
+/// [`Intensity`]) stored as vertical pairs — cell `(r, a)` holds `v(r, a)` and `v(r + 1, a)`
+/// side by side, the last row and column duplicated — so that a bilinear read is one load of
+/// four adjacent floats with no edge cases. Reloading a scan of the same shape does not
+/// allocate.
 #[derive(Debug, Clone)]
 pub struct Scan {
     geometry: ScanGeometry,
     /// Radar pose in `base_link`.
     mount: Se2,
     stamp_ns: u64,
-    /// `(n_range + 1) × (n_azimuth + 1)`, row-major, last row and column duplicated.
-    values: Vec<f32>,
+    /// `n_range × (n_azimuth + 1)` pairs, row-major.
+    pairs: Vec<f32>,
+    /// Cells per row (`n_azimuth + 1`).
     stride: usize,
     non_finite: usize,
     scratch: Vec<f32>,
@@ -457,7 +460,7 @@ impl Scan {
             geometry,
             mount,
             stamp_ns,
-            values: Vec::new(),
+            pairs: Vec::new(),
             stride: 0,
             non_finite: 0,
             scratch: Vec::new(),
@@ -520,7 +523,8 @@ impl Scan {
         self.mount = mount;
         self.stamp_ns = stamp_ns;
         self.stride = na + 1;
-        self.values.resize((nr + 1) * (na + 1), 0.0);
+        self.pairs.resize(nr * (na + 1) * 2, 0.0);
+        self.scratch.resize(na.max(self.scratch.len()), 0.0);
         self.non_finite = power.iter().filter(|p| !p.is_finite()).count();
 
         // The transform per cell, and for LogPower the floor it is measured against.
@@ -543,15 +547,20 @@ impl Scan {
             }
         };
         let stride = self.stride;
+        let pairs = &mut self.pairs;
         for (r, row) in power.chunks_exact(na).enumerate() {
-            let dst = &mut self.values[r * stride..(r + 1) * stride];
-            for (d, &p) in dst.iter_mut().zip(row) {
-                *d = map(p);
+            for a in 0..stride {
+                let v = map(row[a.min(na - 1)]);
+                pairs[(r * stride + a) * 2] = v;
+                if r > 0 {
+                    pairs[((r - 1) * stride + a) * 2 + 1] = v;
+                }
             }
-            dst[na] = dst[na - 1];
         }
-        let (body, pad) = self.values.split_at_mut(nr * stride);
-        pad.copy_from_slice(&body[(nr - 1) * stride..]);
+        for a in 0..stride {
+            let i = ((nr - 1) * stride + a) * 2;
+            pairs[i + 1] = pairs[i];
+        }
         Ok(())
     }
 
@@ -591,7 +600,7 @@ impl Scan {
     /// Normalised value of cell `(r, a)`.
     pub fn value(&self, r: usize, a: usize) -> Option<f32> {
         (r < self.geometry.n_range && a < self.geometry.n_azimuth)
-            .then(|| self.values[r * self.stride + a])
+            .then(|| self.pairs[(r * self.stride + a) * 2])
     }
 
     /// Bilinear interpolation at fractional bins; `None` outside the map.
@@ -603,11 +612,13 @@ impl Scan {
         if !(range_bin >= 0.0 && range_bin <= lr && azimuth_bin >= 0.0 && azimuth_bin <= la) {
             return None;
         }
+        let (rb, ab) = (range_bin as f32, azimuth_bin as f32);
+        let (r0, a0) = (rb as usize, ab as usize);
         Some(bilinear(
-            &self.values,
-            self.stride,
-            range_bin as f32,
-            azimuth_bin as f32,
+            &self.pairs,
+            r0 * self.stride + a0,
+            rb - r0 as f32,
+            ab - a0 as f32,
         ))
     }
 
@@ -624,17 +635,18 @@ fn db(p: f32) -> f32 {
     10.0 * p.log10()
 }
 
-/// Bilinear read of the padded grid; the caller guarantees `0 ≤ rb ≤ n_r − 1` and
-/// `0 ≤ ab ≤ n_a − 1`, so all four cells exist thanks to the padding.
+/// Bilinear read at pair cell `cell` (`r0 · stride + a0`) with weights towards the next
+/// range row and azimuth column. The caller keeps `r0 ≤ n_r − 1` and `a0 ≤ n_a − 1`, so the
+/// four floats exist thanks to the padding; one slice check covers them.
 #[inline(always)]
-fn bilinear(v: &[f32], stride: usize, rb: f32, ab: f32) -> f32 {
-    let (r0, a0) = (rb as usize, ab as usize);
-    let (wr, wa) = (rb - r0 as f32, ab - a0 as f32);
-    let i = r0 * stride + a0;
-    let (v00, v01, v10, v11) = (v[i], v[i + 1], v[i + stride], v[i + stride + 1]);
-    let top = v00 + (v01 - v00) * wa;
-    let bot = v10 + (v11 - v10) * wa;
-    top + (bot - top) * wr
+fn bilinear(pairs: &[f32], cell: usize, wr: f32, wa: f32) -> f32 {
+    let w: &[f32; 4] = match pairs[cell * 2..cell * 2 + 4].try_into() {
+        Ok(w) => w,
+        Err(_) => return 0.0,
+    };
+    let lo = w[0] + (w[1] - w[0]) * wr;
+    let hi = w[2] + (w[3] - w[2]) * wr;
+    lo + (hi - lo) * wa
 }
 
 /// atan2 in f32 with ≤ 2e-6 rad error (a polynomial in the first octant); `std`'s is several
@@ -789,17 +801,6 @@ struct Acc {
 }
 
 impl Acc {
-    #[inline(always)]
-    fn add(&mut self, x: f32, y: f32) {
-        let (x, y) = (x as f64, y as f64);
-        self.n += 1;
-        self.sx += x;
-        self.sxx += x * x;
-        self.sy += y;
-        self.syy += y * y;
-        self.sxy += x * y;
-    }
-
     /// −∞ without enough overlap; 0 when either side is constant (no evidence either way).
     fn pearson(&self, min_n: u32) -> f32 {
         if self.n < min_n.max(2) {
@@ -824,7 +825,7 @@ impl Acc {
 /// The current scan as the hot loop reads it.
 #[derive(Clone, Copy)]
 struct View<'a> {
-    values: &'a [f32],
+    pairs: &'a [f32],
     stride: usize,
     inv_range_bin: f32,
     max_rb: f32,
@@ -845,7 +846,7 @@ impl<'a> View<'a> {
             AzimuthGrid::UniformSine { first, step } => (true, first, step),
         };
         View {
-            values: &s.values,
+            pairs: &s.pairs,
             stride: s.stride,
             inv_range_bin: (1.0 / g.range_bin_m) as f32,
             max_rb: (g.n_range - 1) as f32,
@@ -857,11 +858,33 @@ impl<'a> View<'a> {
     }
 }
 
-/// Rotations handled per pass over the samples (stack accumulators; larger grids loop).
-const ROT_CHUNK: usize = 32;
+/// How much lower than the best grid score the fitted peak may score and still be kept.
+const REFINE_TOLERANCE: f64 = 2e-3;
+
+/// One ROI sample as seen from a candidate translation: what every rotation reuses.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pre {
+    /// Pair-cell index of the start of its lower range row.
+    row: u32,
+    /// Range weight towards the next row.
+    wr: f32,
+    /// Uniform-angle grid: azimuth bin at zero rotation. Sine grid: bearing cosine.
+    a: f32,
+    /// Sine grid: bearing sine.
+    b: f32,
+    /// The previous scan's value.
+    x: f32,
+}
+
+thread_local! {
+    /// Per-thread scratch of [`score_translation`], kept between calls so that a search
+    /// allocates nothing in steady state.
+    static PRE: std::cell::RefCell<Vec<Pre>> = const { std::cell::RefCell::new(Vec::new()) };
+}
 
 /// Score every rotation in `rots` for the radar translation `c`: `out[k]` is the Pearson
-/// correlation of the candidate (c, rots[k]).
+/// correlation of the candidate (c, rots[k]). Range and bearing from `c` are computed once
+/// per sample; each rotation then only moves the bearing, and its sums stay in registers.
 fn score_translation(
     view: View,
     s: &Samples,
@@ -870,42 +893,80 @@ fn score_translation(
     min_n: u32,
     out: &mut [f32],
 ) {
-    for (rc, oc) in rots.chunks(ROT_CHUNK).zip(out.chunks_mut(ROT_CHUNK)) {
-        let mut acc = [Acc::default(); ROT_CHUNK];
-        let acc = &mut acc[..rc.len()];
+    PRE.with(|pre| {
+        let mut pre = pre.borrow_mut();
+        pre.clear();
+        let (mut sx, mut sxx) = (0.0f64, 0.0f64);
         for ((&px, &py), &x) in s.px.iter().zip(&s.py).zip(&s.val) {
             let (dx, dy) = (px - c[0], py - c[1]);
             let r = (dx * dx + dy * dy).sqrt();
             let rb = r * view.inv_range_bin;
-            // Range is rotation-invariant: out of range here is out for every rotation.
+            // Range does not change with rotation: out of range here is out for all.
             if rb.is_nan() || rb > view.max_rb || r <= 0.0 {
                 continue;
             }
-            if view.sine {
-                let (ux, uy) = (dx / r, dy / r);
-                for (a, rt) in acc.iter_mut().zip(rc) {
-                    // Bearing φ − θ: its sine and cosine without trigonometry.
-                    let sn = uy * rt.cos - ux * rt.sin;
-                    let cs = ux * rt.cos + uy * rt.sin;
-                    let ab = (sn - view.first) * view.inv_step;
-                    if cs >= 0.0 && ab >= 0.0 && ab <= view.max_ab {
-                        a.add(x, bilinear(view.values, view.stride, rb, ab));
-                    }
-                }
+            let r0 = rb as usize;
+            let (a, b) = if view.sine {
+                (dx / r, dy / r)
             } else {
-                let ab0 = (fast_atan2(dy, dx) - view.first) * view.inv_step;
-                for (a, rt) in acc.iter_mut().zip(rc) {
-                    let ab = ab0 - rt.shift_bins;
-                    if ab >= 0.0 && ab <= view.max_ab {
-                        a.add(x, bilinear(view.values, view.stride, rb, ab));
+                ((fast_atan2(dy, dx) - view.first) * view.inv_step, 0.0)
+            };
+            pre.push(Pre {
+                row: (r0 * view.stride) as u32,
+                wr: rb - r0 as f32,
+                a,
+                b,
+                x,
+            });
+            sx += x as f64;
+            sxx += (x * x) as f64;
+        }
+        let n_in = pre.len() as u32;
+        for (rt, o) in rots.iter().zip(out.iter_mut()) {
+            // Sums over the samples that fall inside the scan; those that fall outside are
+            // rare and are taken off the shared Σx, Σx² instead of adding Σx per rotation.
+            let (mut sy, mut syy, mut sxy) = (0.0f32, 0.0f32, 0.0f32);
+            let (mut out_n, mut out_x, mut out_xx) = (0u32, 0.0f32, 0.0f32);
+            for p in pre.iter() {
+                let ab = if view.sine {
+                    // Bearing φ − θ: its sine without trigonometry; behind the radar is out.
+                    let sn = p.b * rt.cos - p.a * rt.sin;
+                    let cs = p.a * rt.cos + p.b * rt.sin;
+                    if cs < 0.0 {
+                        f32::NAN
+                    } else {
+                        (sn - view.first) * view.inv_step
                     }
+                } else {
+                    p.a - rt.shift_bins
+                };
+                if ab >= 0.0 && ab <= view.max_ab {
+                    // SAFETY: 0 ≤ ab ≤ n_azimuth − 1 < 2³¹ was just checked (NaN fails the
+                    // check), so truncation is exact; the checked `as` conversion costs a
+                    // saturating sequence on the hottest line of the search.
+                    let a0 = unsafe { ab.to_int_unchecked::<i32>() };
+                    let wa = ab - a0 as f32;
+                    let y = bilinear(view.pairs, p.row as usize + a0 as usize, p.wr, wa);
+                    sy += y;
+                    syy += y * y;
+                    sxy += p.x * y;
+                } else {
+                    out_n += 1;
+                    out_x += p.x;
+                    out_xx += p.x * p.x;
                 }
             }
+            let acc = Acc {
+                n: n_in - out_n,
+                sx: sx - out_x as f64,
+                sxx: sxx - out_xx as f64,
+                sy: sy as f64,
+                syy: syy as f64,
+                sxy: sxy as f64,
+            };
+            *o = acc.pearson(min_n);
         }
-        for (o, a) in oc.iter_mut().zip(acc.iter()) {
-            *o = a.pearson(min_n);
-        }
-    }
+    });
 }
 
 /// One evaluated grid: axes and scores `[ix][iy][iθ]`.
@@ -1100,7 +1161,9 @@ impl GridMatcher {
                         best[2] + offset[2] * fine.steps[2],
                     ];
                     let s = self.score_radar(view, cand, min_n);
-                    if s.is_finite() && s as f64 >= best_score {
+                    // Kept unless clearly worse: interpolation ripples the scores by about this
+                    // much, and the fit averages them out.
+                    if s.is_finite() && s as f64 >= best_score - REFINE_TOLERANCE {
                         best = cand;
                         best_score = s as f64;
                         refined = true;
@@ -1245,7 +1308,7 @@ impl GridMatcher {
                     s.px.push((range * th.cos()) as f32);
                     s.py.push((range * th.sin()) as f32);
                     s.val
-                        .push(prev.values[r as usize * prev.stride + a as usize]);
+                        .push(prev.pairs[(r as usize * prev.stride + a as usize) * 2]);
                 }
             }
         }
@@ -1506,6 +1569,156 @@ pub struct GridOdometryConfig {
     pub odometry: OdometryConfig,
     /// Centre the search on the constant-velocity prediction instead of the identity.
     pub constant_velocity_prior: bool,
+    /// Fuse the ego-velocity measured by the keypoints' Doppler into each step.
+    pub doppler: DopplerConfig,
+}
+
+/// Ego-velocity from the Doppler of the keypoints (they come from the range-Doppler map, so
+/// each carries its radial velocity). For a static scatterer at azimuth θ the radar measures
+/// ṙ = −(v_x cos θ + v_y sin θ): a linear least-squares problem in the radar's velocity,
+/// solved robustly (Huber IRLS) so movers and multipath ghosts do not pull it.
+///
+/// Why: the ROI correlation constrains a lateral shift and a yaw poorly *separately* (turning
+/// about the scatterers' centroid a few metres ahead barely changes the picture), so its
+/// step errors in `dy` and `dyaw` are strongly anti-correlated and the yaw random walk is
+/// what the trajectory's yaw error is made of. Doppler measures the lateral velocity
+/// directly and independently of the map; fusing it with the grid step (a Kalman update of
+/// the 3-vector with the 2-vector translation, through the grid covariance's dy–dyaw
+/// correlation) removes most of that coupled error from the yaw too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DopplerConfig {
+    pub enabled: bool,
+    /// Fewest keypoints with a finite Doppler for a velocity.
+    pub min_keypoints: usize,
+    /// Huber threshold, in robust (MAD) sigmas of the Doppler residuals.
+    pub huber_k: f64,
+    /// Floor on the per-keypoint radial-velocity sigma, m/s (Doppler bin quantisation and
+    /// the sub-bin interpolation's bias).
+    pub min_radial_sigma_mps: f64,
+    /// The Doppler translation must agree with the grid's within this many sigmas of their
+    /// combined covariance, else it is not fused (a bad Doppler frame must not spoil a step).
+    pub max_mahalanobis: f64,
+}
+
+impl Default for DopplerConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_keypoints: 8,
+            huber_k: 1.5,
+            min_radial_sigma_mps: 0.02,
+            max_mahalanobis: 5.0,
+        }
+    }
+}
+
+/// The radar's velocity in its own frame from the keypoints' radial velocities, and its
+/// covariance; `None` with too few keypoints or a degenerate azimuth spread.
+pub fn doppler_velocity(
+    keypoints: &[Detection],
+    cfg: &DopplerConfig,
+) -> Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)> {
+    use nalgebra::{Matrix2, Vector2};
+    let obs: Vec<([f64; 2], f64)> = keypoints
+        .iter()
+        .filter(|k| k.azimuth_rad.is_finite() && k.radial_velocity_mps.is_finite())
+        .map(|k| {
+            let th = k.azimuth_rad as f64;
+            ([-th.cos(), -th.sin()], k.radial_velocity_mps as f64)
+        })
+        .collect();
+    if obs.len() < cfg.min_keypoints.max(3) {
+        return None;
+    }
+    let mut w = vec![1.0f64; obs.len()];
+    let mut v = Vector2::zeros();
+    let mut ata = Matrix2::zeros();
+    let mut sigma = cfg.min_radial_sigma_mps;
+    for _ in 0..10 {
+        ata = Matrix2::zeros();
+        let mut atb = Vector2::zeros();
+        for ((a, b), wi) in obs.iter().zip(&w) {
+            let a = Vector2::new(a[0], a[1]);
+            ata += a * a.transpose() * *wi;
+            atb += a * (*b * *wi);
+        }
+        v = ata.try_inverse()? * atb;
+        let mut res: Vec<f64> = obs
+            .iter()
+            .map(|(a, b)| (b - a[0] * v[0] - a[1] * v[1]).abs())
+            .collect();
+        let mut sorted = res.clone();
+        sorted.sort_by(f64::total_cmp);
+        sigma = (1.4826 * sorted[sorted.len() / 2]).max(cfg.min_radial_sigma_mps);
+        let k = cfg.huber_k * sigma;
+        for (wi, r) in w.iter_mut().zip(res.iter_mut()) {
+            *wi = if *r <= k { 1.0 } else { k / *r };
+        }
+    }
+    let cov = ata.try_inverse()? * (sigma * sigma);
+    (v.iter().all(|x| x.is_finite()) && cov.iter().all(|x| x.is_finite())).then_some((v, cov))
+}
+
+/// `base_link` velocity of a radar velocity (radar frame) under yaw rate `omega`:
+/// v_b = R_m v_r − ω × m.
+fn base_velocity(
+    mount: &Se2,
+    v: &nalgebra::Vector2<f64>,
+    cov: &nalgebra::Matrix2<f64>,
+    omega: f64,
+) -> (nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>) {
+    let r = nalgebra::Rotation2::new(mount.yaw).into_inner();
+    let vb = r * v - nalgebra::Vector2::new(-omega * mount.y, omega * mount.x);
+    (vb, r * cov * r.transpose())
+}
+
+/// Fuse the Doppler translation of a step (velocities of the previous and the current frame,
+/// each in its own `base_link`) into a valid grid step: a Kalman update of (dx, dy, dyaw) by
+/// the measurement t = dt/2 (v_prev + R(dyaw) v_curr). Returns whether it was fused.
+fn fuse_doppler(
+    grid: &mut GridResult,
+    mount: &Se2,
+    prev_v: &(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>),
+    curr_v: &(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>),
+    dt: f64,
+    cfg: &DopplerConfig,
+) -> bool {
+    use nalgebra::{Matrix2, Matrix2x3, Vector2};
+    if !(dt > 0.0 && grid.is_valid()) {
+        return false;
+    }
+    let omega = grid.step.yaw / dt;
+    let (vp, cp) = base_velocity(mount, &prev_v.0, &prev_v.1, omega);
+    let (vc, cc) = base_velocity(mount, &curr_v.0, &curr_v.1, omega);
+    let r = nalgebra::Rotation2::new(grid.step.yaw).into_inner();
+    let z = (vp + r * vc) * (0.5 * dt);
+    let rz = (cp + r * cc * r.transpose()) * (0.25 * dt * dt);
+    let h = Matrix2x3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+    let p = grid.covariance;
+    let s: Matrix2<f64> = h * p * h.transpose() + rz;
+    let Some(si) = s.try_inverse() else {
+        return false;
+    };
+    let innov = z - Vector2::new(grid.step.x, grid.step.y);
+    let d2 = (innov.transpose() * si * innov)[0];
+    if !(d2.is_finite() && d2 <= cfg.max_mahalanobis * cfg.max_mahalanobis) {
+        return false;
+    }
+    let k = p * h.transpose() * si;
+    let dxv = k * innov;
+    let np = (Matrix3::identity() - k * h) * p;
+    let np = (np + np.transpose()) * 0.5;
+    if !(dxv.iter().all(|x| x.is_finite()) && np.iter().all(|x| x.is_finite())) {
+        return false;
+    }
+    grid.step = Se2 {
+        x: grid.step.x + dxv[0],
+        y: grid.step.y + dxv[1],
+        yaw: wrap_angle(grid.step.yaw + dxv[2]),
+    };
+    grid.covariance = np;
+    true
 }
 
 impl Default for GridOdometryConfig {
@@ -1514,6 +1727,7 @@ impl Default for GridOdometryConfig {
             grid: GridSearchConfig::default(),
             odometry: OdometryConfig::default(),
             constant_velocity_prior: true,
+            doppler: DopplerConfig::default(),
         }
     }
 }
@@ -1549,6 +1763,9 @@ pub struct GridOdometry {
     prev: Option<Scan>,
     spare: Option<Scan>,
     prev_keypoints: Vec<Detection>,
+    /// Doppler velocity of the previous frame (radar frame), when it had one.
+    prev_velocity: Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)>,
+    doppler_fused: u64,
 }
 
 impl GridOdometry {
@@ -1574,6 +1791,8 @@ impl GridOdometry {
             prev: None,
             spare: None,
             prev_keypoints: Vec::new(),
+            prev_velocity: None,
+            doppler_fused: 0,
         })
     }
 
@@ -1585,6 +1804,10 @@ impl GridOdometry {
     }
     pub fn twist(&self) -> Option<Twist> {
         self.odo.twist()
+    }
+    /// Steps that had the Doppler velocity fused in.
+    pub fn doppler_fused(&self) -> u64 {
+        self.doppler_fused
     }
 
     /// One frame: its range-azimuth map and keypoints. `None` for the first frame.
@@ -1614,10 +1837,16 @@ impl GridOdometry {
             },
             None => Scan::from_message(header, power, self.mount, &self.cfg.grid)?,
         };
+        let velocity = if self.cfg.doppler.enabled {
+            doppler_velocity(keypoints, &self.cfg.doppler)
+        } else {
+            None
+        };
         let Some(prev) = self.prev.take() else {
             self.prev = Some(curr);
             self.prev_keypoints.clear();
             self.prev_keypoints.extend_from_slice(keypoints);
+            self.prev_velocity = velocity;
             return Ok(None);
         };
         let dt = (curr.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
@@ -1626,9 +1855,14 @@ impl GridOdometry {
         } else {
             Se2::IDENTITY
         };
-        let grid = self
+        let mut grid = self
             .matcher
             .match_scans(&prev, &self.prev_keypoints, &curr, initial);
+        if let (Some(pv), Some(cv)) = (&self.prev_velocity, &velocity) {
+            if fuse_doppler(&mut grid, &self.mount, pv, cv, dt, &self.cfg.doppler) {
+                self.doppler_fused += 1;
+            }
+        }
         if !grid.is_valid() {
             tracing::debug!(status = ?grid.status, score = grid.score, keypoints = grid.keypoints_used, "grid-search step invalid, constant-velocity fallback");
         }
@@ -1637,6 +1871,7 @@ impl GridOdometry {
         self.prev = Some(curr);
         self.prev_keypoints.clear();
         self.prev_keypoints.extend_from_slice(keypoints);
+        self.prev_velocity = velocity;
         Ok(Some(GridMatchOutput { odometry, grid }))
     }
 }
@@ -1769,7 +2004,7 @@ mod tests {
     fn fast_atan2_matches_std() {
         let mut worst = 0.0f32;
         for i in 0..2000 {
-            let a = i as f32 * 0.00314159 - 3.14159;
+            let a = i as f32 * std::f32::consts::PI / 1000.0 - std::f32::consts::PI;
             for r in [0.01f32, 1.0, 37.0] {
                 let (y, x) = (r * a.sin(), r * a.cos());
                 let e = wrap_angle((fast_atan2(y, x) - y.atan2(x)) as f64).abs() as f32;
