@@ -114,6 +114,10 @@ pub struct TrackerConfig {
     pub max_gap_s: f64,
     /// Weight of the newest detection in a track's power average.
     pub power_smoothing: f64,
+    /// Update tracks with their detection's radial velocity as well (extended Kalman
+    /// update): the Doppler measures the radial part of a track's velocity to mm/s, which
+    /// positions alone give to cm/s.
+    pub range_rate_update: bool,
     /// Sensor position in `base_link` (lines of sight start here), m.
     pub sensor_x_m: f64,
     pub sensor_y_m: f64,
@@ -144,6 +148,7 @@ impl Default for TrackerConfig {
             report_tentative: true,
             max_gap_s: 1.0,
             power_smoothing: 0.3,
+            range_rate_update: true,
             sensor_x_m: 0.0,
             sensor_y_m: 0.0,
             doppler: DopplerConfig::default(),

@@ -6,7 +6,7 @@
 use crate::assoc::{global_nearest_neighbour, nearest_neighbour, Gated};
 use crate::config::{Association, TrackerConfig, TrackerConfigError};
 use crate::doppler::estimate_sensor_velocity;
-use crate::kalman::{self, Cv};
+use crate::kalman::{self, Cv, RangeRate};
 use crate::noise::detection_noise;
 use egoradar_types::msg::{Detection, Track, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use nalgebra::{Matrix2, Vector2};
@@ -87,6 +87,8 @@ struct Meas {
     z: Vector2<f64>,
     r: Matrix2<f64>,
     power_db: f64,
+    /// Radial velocity and its variance, if usable.
+    range_rate: Option<(f64, f64)>,
 }
 
 /// Multi-target Kalman tracker in `base_link`.
@@ -221,9 +223,12 @@ impl Tracker {
                     continue;
                 }
             }
+            let vr = d.radial_velocity_mps as f64;
+            let sv = detection_noise(&self.cfg, d).radial_velocity_mps;
             self.meas.push(Meas {
                 z: Vector2::new(x, y),
                 r: measurement_covariance(&self.cfg, d),
+                range_rate: vr.is_finite().then_some((vr, sv * sv)),
                 power_db: if d.power_db.is_finite() {
                     d.power_db as f64
                 } else {
@@ -276,7 +281,22 @@ impl Tracker {
                 Some(di) => {
                     let m = self.meas[*di];
                     assigned[*di] = true;
-                    if t.kf.update(&m.z, &m.r) {
+                    let updated = match m.range_rate {
+                        Some((vr, var)) if self.cfg.range_rate_update => {
+                            t.kf.update_with_range_rate(
+                                &m.z,
+                                &m.r,
+                                &RangeRate {
+                                    value_mps: vr,
+                                    variance: var,
+                                    sensor: [self.cfg.sensor_x_m, self.cfg.sensor_y_m],
+                                    unambiguous_mps: self.cfg.doppler.unambiguous_velocity_mps,
+                                },
+                            )
+                        }
+                        _ => t.kf.update(&m.z, &m.r),
+                    };
+                    if updated {
                         stats.associated += 1;
                         t.hits = t.hits.saturating_add(1);
                         t.window = ((t.window << 1) | 1) & mask;

@@ -102,8 +102,10 @@ fn crossing_run(association: Association) -> (bool, usize) {
         confirm_window: 3,
         ..TrackerConfig::default()
     };
-    // Moving targets: the static-world Doppler test does not apply.
+    // Moving targets: the static-world Doppler test does not apply, and these detections
+    // carry no Doppler (0 is a placeholder), so it must not update the tracks either.
     cfg.doppler.enabled = false;
+    cfg.range_rate_update = false;
     let mut tr = Tracker::new(cfg).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let noise = 0.01;
@@ -170,6 +172,8 @@ fn crossing_targets_keep_identities_with_gnn() {
 fn ghost_run(doppler: bool) -> (usize, bool) {
     let mut cfg = TrackerConfig::default();
     cfg.doppler.enabled = doppler;
+    // Without Doppler means none at all: the range-rate update would also reject the ghost.
+    cfg.range_rate_update = doppler;
     // The ghost ends up 64° off boresight; the field-of-view gate is not what is tested.
     cfg.max_abs_azimuth_rad = std::f64::consts::FRAC_PI_2;
     let mut tr = Tracker::new(cfg).unwrap();
