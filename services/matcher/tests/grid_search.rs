@@ -592,10 +592,9 @@ fn random_motions_are_recovered_below_the_fine_step() {
             ex += (r.step.x - truth.x).powi(2) + (r.step.y - truth.y).powi(2);
             et += wrap_angle(r.step.yaw - truth.yaw).to_degrees().powi(2);
         }
-        println!(
-            "{name}: n {n} invalid {bad} refined {refined} rms xy {:.4} m, yaw {:.3} deg",
-            (ex / n as f64).sqrt(),
-            (et / n as f64).sqrt()
-        );
+        let (rms_xy, rms_yaw) = ((ex / n as f64).sqrt(), (et / n as f64).sqrt());
+        println!("{name}: {n} valid, {bad} invalid, {refined} refined, RMS error {rms_xy:.4} m, {rms_yaw:.3}°");
+        assert_eq!(bad, 0);
+        assert!(rms_xy < 0.02 && rms_yaw < 0.25, "{rms_xy} {rms_yaw}");
     }
 }
