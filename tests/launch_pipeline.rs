@@ -403,3 +403,113 @@ fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() 
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("stops being readable at byte"), "{text}");
 }
+
+/// A DCA1000 capture in TI's layout (made from the simulator with the capture crate's writer,
+/// whose reader is checked against ports of TI's own readers) and the .cfg that describes it.
+fn write_dca1000_capture(dir: &Path, frames: usize) {
+    use egoradar_capture::dca1000::{BinLayout, Dca1000Writer};
+    use egoradar_capture::ti_cfg::{parse_cfg, write_cfg, CfgOptions, Device};
+    use egoradar_capture::{SimulationConfig, Simulator};
+    let preset = egoradar_types::RadarConfig::preset("iwr1443").unwrap();
+    let text = write_cfg(&preset, Device::Xwr14xx).unwrap();
+    let cfg = parse_cfg(&text, "profile.cfg").unwrap();
+    let radar = cfg
+        .to_radar_config(&CfgOptions {
+            device: Some(Device::Xwr14xx),
+            ..Default::default()
+        })
+        .unwrap();
+    let mut sim_cfg = SimulationConfig::warehouse(1);
+    sim_cfg.max_frames = Some(frames);
+    let sim = Simulator::new(radar.clone(), &sim_cfg).unwrap();
+    std::fs::write(dir.join("profile.cfg"), &text).unwrap();
+    let layout = BinLayout::from_cfg(&cfg, Device::Xwr14xx, &radar).unwrap();
+    let mut w = Dca1000Writer::create(&dir.join("adc_data.bin"), layout).unwrap();
+    let mut cube = vec![egoradar_types::msg::ComplexI16::default(); radar.samples_per_frame()];
+    for k in 0..sim.frame_count() {
+        sim.render_frame(k, &mut cube).unwrap();
+        w.write_frame(&cube).unwrap();
+    }
+    w.finish().unwrap();
+    std::fs::write(
+        dir.join("ground_truth.tum"),
+        egoradar_types::frames::format_tum(&sim.ground_truth_tum()),
+    )
+    .unwrap();
+}
+
+#[test]
+fn a_dca1000_capture_runs_through_the_seed_001_pipeline() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dca1000_capture(tmp.path(), 12);
+    let run = |name: &str, with_gt: bool| {
+        let run_dir = tmp.path().join(name);
+        let mut cmd = egoradar();
+        cmd.arg("launch")
+            .arg(launch_file("dca1000-file.toml"))
+            .arg("--run-dir")
+            .arg(&run_dir)
+            .arg("--set")
+            .arg(format!(
+                "capture.file={}",
+                tmp.path().join("adc_data.bin").display()
+            ))
+            .arg("--set")
+            .arg(format!(
+                "capture.cfg={}",
+                tmp.path().join("profile.cfg").display()
+            ));
+        if with_gt {
+            cmd.arg("--set").arg(format!(
+                "capture.ground_truth={}",
+                tmp.path().join("ground_truth.tum").display()
+            ));
+        }
+        assert_ok(&cmd.output().unwrap());
+        run_dir
+    };
+    let with_gt = run("with_gt", true);
+    let traj = std::fs::read_to_string(with_gt.join("trajectory.tum")).unwrap();
+    assert_eq!(
+        egoradar_types::frames::parse_tum(&traj).unwrap().len(),
+        12,
+        "{}",
+        logs(&with_gt)
+    );
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(with_gt.join("metrics.json")).unwrap())
+            .unwrap();
+    assert_eq!(metrics["frames"], 12);
+    // 11 steps at about 0.7 m/s and 5 Hz: a loose bound that still catches a broken chain.
+    assert!(metrics["ate_max_m"].as_f64().unwrap() < 0.5, "{metrics}");
+
+    let without_gt = run("without_gt", false);
+    assert!(without_gt.join("trajectory.tum").exists());
+    assert!(
+        !without_gt.join("metrics.json").exists(),
+        "no ground truth, no metrics"
+    );
+
+    // A truncated capture is refused after its complete frames, naming the byte offset.
+    let bin = std::fs::read(tmp.path().join("adc_data.bin")).unwrap();
+    std::fs::write(tmp.path().join("adc_data.bin"), &bin[..bin.len() - 1000]).unwrap();
+    let out = egoradar()
+        .arg("launch")
+        .arg(launch_file("dca1000-file.toml"))
+        .arg("--run-dir")
+        .arg(tmp.path().join("cut"))
+        .arg("--set")
+        .arg(format!(
+            "capture.file={}",
+            tmp.path().join("adc_data.bin").display()
+        ))
+        .arg("--set")
+        .arg(format!(
+            "capture.cfg={}",
+            tmp.path().join("profile.cfg").display()
+        ))
+        .output()
+        .unwrap();
+    let text = logs(&tmp.path().join("cut")) + &String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("offset") || text.contains("byte"), "{text}");
+}

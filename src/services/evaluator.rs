@@ -101,6 +101,12 @@ pub fn run(settings: Settings) -> Result<()> {
             break;
         }
     }
+    if gt.is_empty() {
+        // A real sensor has no ground truth: the trajectory is written, metrics are not.
+        tracing::info!("no ground truth in this run: metrics.json is not written");
+        health.report(&[&gt_sub, &traj_sub, &loops_sub], &[])?;
+        return Ok(());
+    }
     let has_map = !map.is_empty();
     let odom: Vec<TumPose> = odom.into_values().collect();
     let est: Vec<TumPose> = if has_map {

@@ -30,6 +30,9 @@ pub struct ReplayOptions {
 trait Replayed {
     fn publish(&mut self, data: &[u8], stamp_ns: u64) -> Result<()>;
     fn end(&mut self, stamp_ns: u64) -> Result<()>;
+    /// Hand a latched topic's history to subscribers that joined since (the configuration
+    /// must reach the DSP before the first cube it will need).
+    fn refresh(&self);
 }
 
 struct ReplayedTopic<T: Topic> {
@@ -75,6 +78,11 @@ impl<T: Topic> Replayed for ReplayedTopic<T> {
             self.publisher.end_of_stream(stamp_ns)?;
         }
         Ok(())
+    }
+    fn refresh(&self) {
+        if T::DELIVERY == Delivery::Latched {
+            self.publisher.update_connections();
+        }
     }
 }
 
@@ -220,6 +228,9 @@ pub fn replay(
             if let Some(wait) = due.checked_sub(start.elapsed()) {
                 std::thread::sleep(wait);
             }
+        }
+        for p in publishers.values() {
+            p.refresh();
         }
         if let Some(p) = publishers.get_mut(&key) {
             if let Err(e) = p.publish(&m.data, m.publish_time) {

@@ -31,6 +31,18 @@ const MAX_HEALTH_PUBLISHERS: usize = 32;
 const EVENT_SAMPLE: usize = 0;
 const EVENT_PUBLISHER_HELLO: usize = 1;
 const EVENT_SUBSCRIBER_ACK: usize = 2;
+/// Subscribers acknowledge an end-of-stream message with this id plus the publisher's id
+/// modulo [`END_ACK_IDS`] (event ids stop at 255), so several publishers on one topic can each
+/// wait for their own acknowledgements before their process exits and unmaps the samples.
+const EVENT_END_ACK_BASE: usize = 16;
+const END_ACK_IDS: u128 = 200;
+/// How long a finished publisher waits for its subscribers to take the end of stream.
+const END_ACK_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+fn end_ack_id(publisher: u128) -> usize {
+    EVENT_END_ACK_BASE + (publisher % END_ACK_IDS) as usize
+}
+
 /// How long a new publisher waits for existing subscribers to acknowledge.
 const HANDSHAKE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
 
@@ -86,6 +98,8 @@ type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc:
 /// sends, and wakes the subscribers. Numbers messages and counts what slow subscribers lost.
 pub struct TopicPublisher<T: Topic> {
     _service: Service<T>,
+    event: PortFactoryEvent,
+    pacing: Pacing,
     publisher: Publisher<ipc::Service, [T::Element], T::Header>,
     notifier: Notifier<ipc::Service>,
     seq: u64,
@@ -133,6 +147,8 @@ impl<T: Topic> TopicPublisher<T> {
             .map_err(err(format!("cannot create notifier on {name}")))?;
         let this = Self {
             _service: service,
+            event,
+            pacing,
             publisher,
             notifier,
             seq: 0,
@@ -140,7 +156,7 @@ impl<T: Topic> TopicPublisher<T> {
             service: name,
         };
         if matches!(pacing, Pacing::Lossless { .. }) {
-            this.handshake(&event)?;
+            this.handshake(&this.event)?;
         }
         Ok(this)
     }
@@ -215,12 +231,49 @@ impl<T: Topic> TopicPublisher<T> {
         })
     }
 
-    /// The last message of a finite stream: no elements, `FLAG_END_OF_STREAM`.
+    /// The last message of a finite stream: no elements, `FLAG_END_OF_STREAM`. Returns once
+    /// every subscriber has taken it (bounded), because samples still queued when this
+    /// process exits would be lost to a subscriber that drains late.
     pub fn end_of_stream(&mut self, stamp_ns: u64) -> Result<()> {
+        let expected = self._service.dynamic_config().number_of_subscribers();
+        let listener = self
+            .event
+            .listener_builder()
+            .create()
+            .map_err(err(format!("cannot create listener on {}", self.service)))?;
         self.publish_with(stamp_ns, 0, |h, _| {
             h.stream_mut().flags |= FLAG_END_OF_STREAM;
             Ok(())
-        })
+        })?;
+        let timeout = match self.pacing {
+            Pacing::Lossless { .. } => END_ACK_TIMEOUT,
+            Pacing::Live => std::time::Duration::from_millis(500),
+        };
+        let mine = end_ack_id(self.publisher.id().value());
+        let start = std::time::Instant::now();
+        let mut acks = 0usize;
+        while acks < expected && start.elapsed() < timeout {
+            listener
+                .timed_wait(
+                    |e| {
+                        if e.id.as_value() == mine {
+                            acks += e.count as usize;
+                        }
+                    },
+                    std::time::Duration::from_millis(100),
+                )
+                .map_err(err(format!(
+                    "waiting for end-of-stream acks on {}",
+                    self.service
+                )))?;
+        }
+        if acks < expected {
+            tracing::warn!(
+                "{}: {acks} of {expected} subscribers took the end of stream within {timeout:?}",
+                self.service
+            );
+        }
+        Ok(())
     }
 
     fn send(
@@ -366,9 +419,19 @@ impl<T: Topic> TopicSubscriber<T> {
                 .map_err(err(format!("cannot receive on {}", self.service)))?;
             let Some(sample) = sample else { break };
             let header = *sample.user_header();
-            self.account(sample.origin().value(), header.stream());
+            let origin = sample.origin().value();
+            self.account(origin, header.stream());
             let count = (header.stream().count as usize).min(sample.payload().len());
             on_message(&header, &sample.payload()[..count])?;
+            if header.stream().is_end_of_stream() {
+                drop(sample);
+                self.notifier
+                    .notify_with_custom_event_id(EventId::new(end_ack_id(origin)))
+                    .map_err(err(format!(
+                        "cannot acknowledge the end on {}",
+                        self.service
+                    )))?;
+            }
             handled += 1;
         }
         Ok(handled)
