@@ -20,7 +20,10 @@ use std::collections::HashMap;
 pub enum Correspondence {
     /// Nearest neighbours (seed 000).
     NearestNeighbour,
-    /// The same track id in both frames; nearest neighbours when too few ids persist.
+    /// The same track id in both frames; nearest neighbours when too few ids persist (and
+    /// for points without ids). The default: the tracker has already associated its
+    /// detections, and P(R, θ) puts sidelobe and multipath tracks within centimetres of the
+    /// pillars, where nearest neighbours mix them up.
     TrackIds,
 }
 
@@ -49,7 +52,7 @@ impl Default for MatcherConfig {
         Self {
             icp: IcpConfig::default(),
             odometry: OdometryConfig::default(),
-            correspondence: Correspondence::NearestNeighbour,
+            correspondence: Correspondence::TrackIds,
             include_coasting: false,
             constant_velocity_prior: true,
             bootstrap_with_tentative: true,

@@ -91,7 +91,9 @@ pub struct TrackerConfig {
     pub max_abs_azimuth_rad: f64,
     /// Floor on each Cartesian measurement sigma, m (keeps S invertible at zero range).
     pub min_position_sigma_m: f64,
-    /// White-acceleration process noise (discrete white noise acceleration), m/s².
+    /// White-acceleration process noise (discrete white noise acceleration), m/s². Seen from
+    /// the platform a static point moves with it, so this is the platform's acceleration:
+    /// 0.3 m/s² RMS for a powered wheelchair driven steadily.
     pub accel_sigma_mps2: f64,
     /// Velocity sigma of a new track when no ego-velocity is known, m/s.
     pub initial_velocity_sigma_mps: f64,
@@ -137,7 +139,7 @@ impl Default for TrackerConfig {
             azimuth_cos_floor: 0.25,
             max_abs_azimuth_rad: std::f64::consts::FRAC_PI_3,
             min_position_sigma_m: 0.001,
-            accel_sigma_mps2: 1.0,
+            accel_sigma_mps2: 0.3,
             initial_velocity_sigma_mps: 2.0,
             initial_static_velocity_sigma_mps: 0.3,
             confirm_hits: 3,
