@@ -61,14 +61,16 @@ fn main() {
         // Warm-up: the first tenth of the run (buffers sized, writer pool filled).
         let warm = points[points.len() / 10].1 as f64;
         let end = points.last().unwrap().1 as f64;
-        let peak = points.iter().map(|p| p.1).max().unwrap() as f64;
+        let at = |f: f64| points[((points.len() - 1) as f64 * f) as usize].1 as f64 / 1048576.0;
         println!(
-            "{:<10} {:>8} {:>13.1} MiB {:>10.1} MiB {:>10.1} MiB {:>8.2}%",
+            "{:<10} {:>8} {:>12.1} MiB {:>6.1} MiB {:>6.1} MiB {:>6.1} MiB {:>10.1} MiB {:>8.2}%",
             process,
             points.len(),
             warm / 1048576.0,
+            at(0.25),
+            at(0.5),
+            at(0.75),
             end / 1048576.0,
-            peak / 1048576.0,
             100.0 * (end - warm) / warm
         );
     }
