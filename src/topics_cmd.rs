@@ -1,11 +1,9 @@
 //! `egoradar topics list | hz | echo`: like `ros2 topic`, against any running pipeline.
 
 use anyhow::{bail, Context, Result};
-use egoradar_node::{Domain, TopicSubscriber};
+use egoradar_node::{Domain, TopicSubscriber, Wakeup};
 use egoradar_types::msg::{flag_names, HasStream};
 use egoradar_types::topics::{parse_service_name, visit_topic, Topic, TopicVisitor, ALL_TOPICS};
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::time::{Duration, Instant};
 
 /// The domains to look in: the one asked for, else every live pipeline the launcher registered,
@@ -93,27 +91,15 @@ impl TopicVisitor for Watch {
     fn visit<T: Topic>(self) -> Result<()> {
         let node = self.domain.node("topics_tool")?;
         let sub = TopicSubscriber::<T>::open_existing(&node, &self.sensor)?;
-        let waitset = WaitSetBuilder::new()
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let _guard = waitset
-            .attach_notification(sub.listener())
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let wakeup = Wakeup::new()?;
+        let _guards = wakeup.attach(&[sub.listener()])?;
         let start = Instant::now();
         let mut stamps: Vec<Instant> = Vec::new();
         let mut last_print = Instant::now();
         let mut seen = 0u64;
         loop {
-            let run = waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(500),
-                )
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            if matches!(
-                run,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            let running = wakeup.wait(Duration::from_millis(500))?;
+            if !running {
                 break;
             }
             let mut done = false;

@@ -3,13 +3,11 @@
 //! changes; a cube that arrives before any configuration is counted and skipped.
 
 use super::RadarConfigWatch;
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use egoradar_dsp::{DspConfig, Processor};
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber};
+use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_types::msg::DESCRIPTOR_RANGE_HISTOGRAM;
 use egoradar_types::topics::{Cube, Descriptor, Detections, Keypoints, RangeAzimuth};
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
 
 pub struct Settings {
@@ -32,27 +30,15 @@ pub fn run(settings: Settings) -> Result<()> {
     let mut keypoints = TopicPublisher::<Keypoints>::new(&node, &ctx.sensor, ctx.pacing, 128)?;
     let mut descriptor = TopicPublisher::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing, 64)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let _g1 = waitset
-        .attach_notification(cubes.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _g2 = waitset
-        .attach_notification(radar_config.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[cubes.listener(), radar_config.listener()])?;
     ctx.mark_ready()?;
 
     let mut processor: Option<Processor> = None;
     let mut without_config = 0u64;
     let mut last_stamp = 0;
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         if let Some(radar) = radar_config.poll()? {
             tracing::info!(
                 "radar configuration {} ({:016x}): building the processor",
@@ -126,10 +112,7 @@ pub fn run(settings: Settings) -> Result<()> {
             );
             return Ok(());
         }
-        if matches!(
-            run,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !running {
             tracing::info!("stop requested");
             return Ok(());
         }

@@ -1,14 +1,12 @@
 //! evaluator: collects the ground truth and the estimated trajectory as they stream by and,
 //! when both have ended, writes `metrics.json` and the plots into the run directory.
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
-use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber};
+use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber, Wakeup};
 use egoradar_types::frames::TumPose;
 use egoradar_types::msg::FRAME_MAP;
 use egoradar_types::topics::{GroundTruth, LoopClosures, Trajectory};
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
@@ -30,15 +28,8 @@ pub fn run(settings: Settings) -> Result<()> {
     let traj_sub = TopicSubscriber::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing)?;
     let loops_sub = TopicSubscriber::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let _g1 = waitset
-        .attach_notification(gt_sub.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _g2 = waitset
-        .attach_notification(traj_sub.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[gt_sub.listener(), traj_sub.listener()])?;
     ctx.mark_ready()?;
 
     let mut gt = Vec::new();
@@ -49,12 +40,7 @@ pub fn run(settings: Settings) -> Result<()> {
     let mut map: BTreeMap<u64, TumPose> = BTreeMap::new();
     let mut loop_closures = 0u64;
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         gt_sub.drain(|_, poses| {
             gt.extend(poses.iter().map(|g| TumPose {
                 stamp_ns: g.stamp_ns,
@@ -90,10 +76,7 @@ pub fn run(settings: Settings) -> Result<()> {
             Ok(())
         })?;
         health.tick(&[&gt_sub, &traj_sub, &loops_sub], &[])?;
-        if matches!(
-            run,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !running {
             return Ok(());
         }
         // Loop closures are optional (no optimiser in the seed-000 pipeline): not awaited.

@@ -4,17 +4,16 @@
 //! writes the trajectory as TUM into the run directory.
 
 use super::RadarConfigWatch;
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
     GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, OdometryOutput,
 };
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber};
+use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_types::frames::{format_tum, tum_line, TumPose};
 use egoradar_types::msg::{Detection, PoseStamped, RangeAzimuthHeader, FLAG_INVALID, FRAME_ODOM};
 use egoradar_types::topics::{Keypoints, Odometry, RangeAzimuth, Tracks, Trajectory};
 use egoradar_types::Se2;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::VecDeque;
 use std::io::Write;
 use std::time::Duration;
@@ -133,13 +132,6 @@ impl OdometryOut {
     }
 }
 
-fn stop_requested(run: WaitSetRunResult) -> bool {
-    matches!(
-        run,
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-    )
-}
-
 pub fn run(settings: Settings) -> Result<()> {
     let ctx = ProcessContext::from_env("matcher")?;
     let node = ctx.domain.node(&ctx.process)?;
@@ -158,22 +150,13 @@ fn run_icp(
     let tracks = TopicSubscriber::<Tracks>::new(node, &ctx.sensor, ctx.pacing)?;
     let mut out = OdometryOut::new(node, ctx, file)?;
     let mut health = HealthReporter::new(node, ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _g = waitset
-        .attach_notification(tracks.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[tracks.listener()])?;
     ctx.mark_ready()?;
     let mut icp = IcpOdometry::new(cfg)?;
     let mut errors = 0u64;
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         tracks.drain(|h, ts| {
             if h.stream.is_end_of_stream() {
                 return Ok(());
@@ -192,7 +175,7 @@ fn run_icp(
             ("matcher.errors", errors),
         ];
         health.tick(&[&tracks, &out.odometry, &out.trajectory], &extra)?;
-        if tracks.finished() || stop_requested(run) {
+        if tracks.finished() || !running {
             out.finish()?;
             health.report(&[&tracks, &out.odometry, &out.trajectory], &extra)?;
             tracing::info!("{} poses ({} invalid steps)", out.frames, out.invalid);
@@ -212,18 +195,12 @@ fn run_grid(
     let keypoints = TopicSubscriber::<Keypoints>::new(node, &ctx.sensor, ctx.pacing)?;
     let mut out = OdometryOut::new(node, ctx, file)?;
     let mut health = HealthReporter::new(node, ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let guards = [
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[
         radar_config.listener(),
         maps.listener(),
         keypoints.listener(),
-    ]
-    .map(|l| waitset.attach_notification(l));
-    for g in &guards {
-        g.as_ref().map_err(|e| anyhow!("waitset: {e:?}"))?;
-    }
+    ])?;
     ctx.mark_ready()?;
     let mut grid: Option<GridOdometry> = None;
     // The DSP publishes a frame's map and keypoints on two topics: pair them by stamp.
@@ -232,12 +209,7 @@ fn run_grid(
     let mut spare: Vec<Vec<f32>> = Vec::new();
     let (mut errors, mut unpaired) = (0u64, 0u64);
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         if let Some(radar) = radar_config.poll()? {
             let m = radar.mount;
             grid = Some(GridOdometry::new(
@@ -297,7 +269,7 @@ fn run_grid(
             ("matcher.unpaired", unpaired),
         ];
         health.tick(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
-        if (maps.finished() && keypoints.finished()) || stop_requested(run) {
+        if (maps.finished() && keypoints.finished()) || !running {
             out.finish()?;
             health.report(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
             tracing::info!(

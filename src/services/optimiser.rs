@@ -5,10 +5,10 @@
 //! writes `trajectory.tum` (after loop closure) and `posegraph.g2o` at the end; the matcher
 //! writes the odometry before loop closure.
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use egoradar_matcher::icp::{icp, IcpConfig};
 use egoradar_matcher::odometry::platform_step_from_point_transform;
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber};
+use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_optimiser::{
     LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
 };
@@ -16,8 +16,6 @@ use egoradar_types::frames::format_tum;
 use egoradar_types::msg::{LoopClosure, PoseStamped, FLAG_INVALID, FRAME_MAP};
 use egoradar_types::topics::{Descriptor, Keypoints, LoopClosures, Odometry, Trajectory};
 use egoradar_types::Se2;
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::Deserialize;
 use std::collections::HashMap;
 use std::time::Duration;
@@ -187,18 +185,12 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let mut trajectory = TopicPublisher::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing, 4096)?;
     let mut loops_out = TopicPublisher::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let guards = [
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[
         odometry.listener(),
         descriptors.listener(),
         keypoints.listener(),
-    ]
-    .map(|l| waitset.attach_notification(l));
-    for g in &guards {
-        g.as_ref().map_err(|e| anyhow!("waitset: {e:?}"))?;
-    }
+    ])?;
     ctx.mark_ready()?;
 
     let mut detector = LoopDetector::new(settings.loops)?;
@@ -208,12 +200,7 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let (mut candidates, mut rejected, mut accepted, mut last_stamp) = (0u64, 0u64, 0u64, 0u64);
     let mut republish = false;
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         keypoints.drain(|h, kps| {
             if !h.stream.is_end_of_stream() {
                 points.insert(
@@ -343,12 +330,7 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             &[&odometry, &descriptors, &keypoints, &trajectory, &loops_out],
             &extra,
         )?;
-        if odometry.finished()
-            || matches!(
-                run,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            )
-        {
+        if odometry.finished() || !running {
             graph.optimise()?;
             publish_full(&mut trajectory, &graph.trajectory(), last_stamp)?;
             let write = |name: &str, text: String| -> Result<()> {

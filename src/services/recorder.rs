@@ -3,7 +3,9 @@
 
 use super::take_string;
 use anyhow::{anyhow, bail, Context, Result};
-use egoradar_node::{now_ns, Counters, HealthReporter, Pacing, ProcessContext, TopicSubscriber};
+use egoradar_node::{
+    now_ns, Counters, HealthReporter, Pacing, ProcessContext, TopicSubscriber, Wakeup,
+};
 use egoradar_recorder::{
     element_bytes, header_bytes, ChannelId, ChannelSpec, RecorderConfig, RecorderThread,
 };
@@ -11,7 +13,6 @@ use egoradar_types::msg::HasStream;
 use egoradar_types::topics::{visit_topic, Delivery, Health, Topic, TopicVisitor, ALL_TOPICS};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
@@ -163,14 +164,9 @@ pub fn run(settings: Settings) -> Result<()> {
         recorded.push(r);
     }
     let mut health = HealthReporter::new(&node, &ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let _guards = recorded
-        .iter()
-        .map(|r| waitset.attach_notification(r.listener()))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow!("cannot attach to waitset: {e:?}"))?;
+    let wakeup = Wakeup::new()?;
+    let listeners: Vec<_> = recorded.iter().map(|r| r.listener()).collect();
+    let _guards = wakeup.attach(&listeners)?;
     ctx.mark_ready()?;
     tracing::info!(
         "recording {} to {}",
@@ -181,12 +177,7 @@ pub fn run(settings: Settings) -> Result<()> {
     let lossless = matches!(ctx.pacing, Pacing::Lossless { .. });
     let awaited = recorded.iter().filter(|r| r.awaits_end()).count();
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         for r in &recorded {
             r.drain_into(&out, lossless)?;
         }
@@ -199,10 +190,7 @@ pub fn run(settings: Settings) -> Result<()> {
                 ("mcap.queue_full", stats.queue_full_drops),
             ],
         )?;
-        if matches!(
-            run,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !running {
             tracing::info!("stop requested: closing the recording");
             break;
         }

@@ -2,13 +2,11 @@
 //! (measurement noise from range and angle resolution); the launch section overrides them.
 
 use super::{overlay, RadarConfigWatch};
-use anyhow::{anyhow, Context, Result};
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber};
+use anyhow::{Context, Result};
+use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_tracker::{Tracker, TrackerConfig};
 use egoradar_types::msg::FLAG_INVALID;
 use egoradar_types::topics::{Detections, Tracks};
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
 
 pub struct Settings {
@@ -30,27 +28,15 @@ pub fn run(settings: Settings) -> Result<()> {
     let detections = TopicSubscriber::<Detections>::new(&node, &ctx.sensor, ctx.pacing)?;
     let mut tracks = TopicPublisher::<Tracks>::new(&node, &ctx.sensor, ctx.pacing, 128)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("cannot create waitset: {e:?}"))?;
-    let _g1 = waitset
-        .attach_notification(detections.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _g2 = waitset
-        .attach_notification(radar_config.listener())
-        .map_err(|e| anyhow!("waitset: {e:?}"))?;
+    let wakeup = Wakeup::new()?;
+    let _guards = wakeup.attach(&[detections.listener(), radar_config.listener()])?;
     ctx.mark_ready()?;
 
     let mut tracker: Option<Tracker> = None;
     let mut out = Vec::new();
     let (mut skipped, mut errors, mut last_stamp) = (0u64, 0u64, 0u64);
     loop {
-        let run = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_secs(1),
-            )
-            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let running = wakeup.wait(Duration::from_secs(1))?;
         if let Some(radar) = radar_config.poll()? {
             let cfg = overlay(&TrackerConfig::from_radar(&radar), &settings.overrides)?;
             tracker = Some(Tracker::new(cfg)?);
@@ -96,10 +82,7 @@ pub fn run(settings: Settings) -> Result<()> {
             health.report(&[&detections, &tracks], &extra)?;
             return Ok(());
         }
-        if matches!(
-            run,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !running {
             return Ok(());
         }
     }

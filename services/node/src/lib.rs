@@ -7,9 +7,11 @@
 
 mod health;
 mod pubsub;
+mod wakeup;
 
 pub use health::{Counters, HealthReporter};
 pub use pubsub::{TopicPublisher, TopicSubscriber};
+pub use wakeup::Wakeup;
 
 use anyhow::{Context, Result};
 use egoradar_types::topics::parse_service_name;
