@@ -17,6 +17,13 @@ fn egoradar() -> Command {
     c
 }
 
+/// `egoradar launch FILE --run-dir DIR`, ready for more arguments.
+fn launch(file: impl AsRef<std::ffi::OsStr>, run_dir: impl AsRef<std::ffi::OsStr>) -> Command {
+    let mut c = egoradar();
+    c.arg("launch").arg(file).arg("--run-dir").arg(run_dir);
+    c
+}
+
 fn launch_file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("launch")
@@ -51,11 +58,7 @@ fn logs(run_dir: &Path) -> String {
 fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let out = egoradar()
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(&run_dir)
+    let out = launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
         .args(["--set", "capture.max_frames=12"])
         .output()
         .unwrap();
@@ -95,11 +98,7 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
 fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chunk() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let child = egoradar()
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(&run_dir)
+    let child = launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
         .args([
             "--set",
             "capture.max_frames=50",
@@ -173,13 +172,7 @@ fn a_bad_launch_file_is_refused_naming_the_line() {
         "[launch]\nname = \"bad\"\n\n[process.capture]\nservice = \"captur\"\n",
     )
     .unwrap();
-    let out = egoradar()
-        .arg("launch")
-        .arg(&bad)
-        .arg("--run-dir")
-        .arg(tmp.path().join("r"))
-        .output()
-        .unwrap();
+    let out = launch(&bad, tmp.path().join("r")).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -188,13 +181,7 @@ fn a_bad_launch_file_is_refused_naming_the_line() {
     );
 
     std::fs::write(&bad, "[launch]\nname = \"bad\"\nsensor = radar0\n").unwrap();
-    let out = egoradar()
-        .arg("launch")
-        .arg(&bad)
-        .arg("--run-dir")
-        .arg(tmp.path().join("r"))
-        .output()
-        .unwrap();
+    let out = launch(&bad, tmp.path().join("r")).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -211,11 +198,7 @@ fn a_radar_configuration_that_breaks_physics_is_refused_naming_the_field() {
     broken.bandwidth_hz = -3.4e9;
     let path = tmp.path().join("radar.toml");
     std::fs::write(&path, broken.to_toml()).unwrap();
-    let out = egoradar()
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(tmp.path().join("r"))
+    let out = launch(launch_file("wheelchair-1kmh.toml"), tmp.path().join("r"))
         .arg("--set")
         .arg(format!("capture.radar={}", path.display()))
         .output()
@@ -241,11 +224,7 @@ fn wait_for(path: &Path, timeout: Duration) {
 fn sigterm_stops_the_pipeline_cleanly_and_the_recording_is_closed() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
-    let child = egoradar()
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(&run_dir)
+    let child = launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
         .args(["--set", "capture.pacing=live"])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -287,12 +266,8 @@ fn topic_tools_see_a_running_pipeline() {
     let tmp = tempfile::tempdir().unwrap();
     let registry = tmp.path().join("registry");
     let run_dir = tmp.path().join("run");
-    let mut child = egoradar()
+    let mut child = launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
         .env("EGORADAR_REGISTRY_DIR", &registry)
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(&run_dir)
         .args([
             "--set",
             "capture.pacing=live",
@@ -348,21 +323,13 @@ fn topic_tools_see_a_running_pipeline() {
 fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() {
     let tmp = tempfile::tempdir().unwrap();
     let live = tmp.path().join("live");
-    let out = egoradar()
-        .arg("launch")
-        .arg(launch_file("wheelchair-1kmh.toml"))
-        .arg("--run-dir")
-        .arg(&live)
+    let out = launch(launch_file("wheelchair-1kmh.toml"), &live)
         .args(["--set", "capture.max_frames=40"])
         .output()
         .unwrap();
     assert_ok(&out);
     let replayed = tmp.path().join("replayed");
-    let out = egoradar()
-        .arg("launch")
-        .arg(launch_file("replay.toml"))
-        .arg("--run-dir")
-        .arg(&replayed)
+    let out = launch(launch_file("replay.toml"), &replayed)
         .arg("--set")
         .arg(format!(
             "replay.file={}",
@@ -444,12 +411,8 @@ fn a_dca1000_capture_runs_through_the_seed_001_pipeline() {
     write_dca1000_capture(tmp.path(), 12);
     let run = |name: &str, with_gt: bool| {
         let run_dir = tmp.path().join(name);
-        let mut cmd = egoradar();
-        cmd.arg("launch")
-            .arg(launch_file("dca1000-file.toml"))
-            .arg("--run-dir")
-            .arg(&run_dir)
-            .arg("--set")
+        let mut cmd = launch(launch_file("dca1000-file.toml"), &run_dir);
+        cmd.arg("--set")
             .arg(format!(
                 "capture.file={}",
                 tmp.path().join("adc_data.bin").display()
@@ -493,11 +456,7 @@ fn a_dca1000_capture_runs_through_the_seed_001_pipeline() {
     // A truncated capture is refused after its complete frames, naming the byte offset.
     let bin = std::fs::read(tmp.path().join("adc_data.bin")).unwrap();
     std::fs::write(tmp.path().join("adc_data.bin"), &bin[..bin.len() - 1000]).unwrap();
-    let out = egoradar()
-        .arg("launch")
-        .arg(launch_file("dca1000-file.toml"))
-        .arg("--run-dir")
-        .arg(tmp.path().join("cut"))
+    let out = launch(launch_file("dca1000-file.toml"), tmp.path().join("cut"))
         .arg("--set")
         .arg(format!(
             "capture.file={}",
