@@ -63,7 +63,17 @@ fn angle_peak(radar: &RadarConfig, peak: &Peak, q: usize, compensate: bool) -> f
         })
         .collect();
     let spec: Vec<f64> = fft_padded(&row, q).iter().map(|v| v.norm_sqr()).collect();
-    signed(argmax(&spec), q)
+    // Parabolic interpolation around the strongest bin, as range and Doppler get: an integer
+    // bin alone can sit just over half a bin from a truth that falls near x.5.
+    let i = argmax(&spec);
+    let (a, b, c) = (spec[(i + q - 1) % q], spec[i], spec[(i + 1) % q]);
+    let curvature = a - 2.0 * b + c;
+    let offset = if curvature < 0.0 {
+        0.5 * (a - c) / curvature
+    } else {
+        0.0
+    };
+    signed(i, q) + offset
 }
 
 struct Case {
