@@ -10,7 +10,10 @@ use crate::odometry::{
     platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
     Twist,
 };
+use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
+use egoradar_types::Se2;
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -45,6 +48,40 @@ pub struct MatcherConfig {
     /// then decides how much each point counts and in which direction, not the count of
     /// points.
     pub weight_by_track_covariance: bool,
+    pub keyframe: KeyframeConfig,
+}
+
+/// Match against a keyframe rather than only the previous frame. The tracker's tracks are
+/// filtered states, so a pillar's position error in frame k is largely the same in frame
+/// k+1: chaining frame-to-frame steps adds up the part that changes (track turnover,
+/// re-weighting) as a random walk over every frame, while measuring each pose against the
+/// keyframe the same tracks were seen in accumulates it only once per keyframe. The
+/// frame-to-frame match still runs: it gives the step's covariance and vetoes a keyframe
+/// match that disagrees with it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    pub enabled: bool,
+    /// A new keyframe after this many frames at most.
+    pub max_frames: u32,
+    /// A new keyframe when fewer than this fraction of the current frame's points are
+    /// tracks the keyframe also holds.
+    pub min_shared_fraction: f64,
+    /// The keyframe step must agree with the frame-to-frame step within this many sigmas
+    /// (of the frame-to-frame covariance), else the frame-to-frame step is used and the
+    /// keyframe is replaced.
+    pub max_disagreement_sigma: f64,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_frames: 100,
+            min_shared_fraction: 0.4,
+            max_disagreement_sigma: 5.0,
+        }
+    }
 }
 
 impl Default for MatcherConfig {
@@ -57,6 +94,7 @@ impl Default for MatcherConfig {
             constant_velocity_prior: true,
             bootstrap_with_tentative: true,
             weight_by_track_covariance: true,
+            keyframe: KeyframeConfig::default(),
         }
     }
 }
@@ -67,6 +105,8 @@ pub enum MatcherError {
     Icp(#[from] IcpConfigError),
     #[error("odometry configuration field `{0}`: {1}")]
     Odometry(&'static str, String),
+    #[error("keyframe configuration field `{0}`: {1}")]
+    Keyframe(&'static str, String),
     #[error("frame time went backwards: {now_ns} ns after {last_ns} ns")]
     TimeWentBackwards { last_ns: u64, now_ns: u64 },
 }
@@ -89,6 +129,59 @@ pub struct MatchOutput {
     pub used_track_ids: bool,
 }
 
+/// A frame to match later frames against, and the platform's pose when it was taken.
+#[derive(Debug, Clone, Default)]
+struct Keyframe {
+    frame: Frame,
+    pose: Se2,
+    /// The current frame's pose relative to the keyframe's, and its covariance.
+    rel: Se2,
+    rel_cov: Matrix3<f64>,
+    /// Frames matched against it so far.
+    age: u32,
+}
+
+/// `a ∘ b` and its covariance to first order, for independent `a` and `b`.
+fn compose_with_covariance(
+    a: Se2,
+    cov_a: &Matrix3<f64>,
+    b: Se2,
+    cov_b: &Matrix3<f64>,
+) -> (Se2, Matrix3<f64>) {
+    let (s, c) = a.yaw.sin_cos();
+    let fa = Matrix3::new(
+        1.0,
+        0.0,
+        -s * b.x - c * b.y,
+        0.0,
+        1.0,
+        c * b.x - s * b.y,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let fb = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+    (
+        a.compose(&b),
+        fa * cov_a * fa.transpose() + fb * cov_b * fb.transpose(),
+    )
+}
+
+/// (index in `from`, index in `to`) of the track ids both frames hold.
+fn shared_ids(from: &Frame, to: &Frame) -> Vec<(usize, usize)> {
+    let index: HashMap<u32, usize> = from
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(i, &id)| (id, i))
+        .collect();
+    to.ids
+        .iter()
+        .enumerate()
+        .filter_map(|(j, id)| index.get(id).map(|&i| (i, j)))
+        .collect()
+}
+
 /// The ICP matcher's state between frames.
 #[derive(Debug, Clone)]
 pub struct IcpOdometry {
@@ -96,6 +189,8 @@ pub struct IcpOdometry {
     prev: Option<Frame>,
     odo: Odometry,
     scratch: Frame,
+    keyframe: Option<Keyframe>,
+    keyframes: u64,
 }
 
 impl IcpOdometry {
@@ -104,12 +199,36 @@ impl IcpOdometry {
         cfg.odometry
             .validate()
             .map_err(|(f, r)| MatcherError::Odometry(f, r))?;
+        let k = &cfg.keyframe;
+        if k.max_frames == 0 {
+            return Err(MatcherError::Keyframe(
+                "max_frames",
+                "must be at least 1".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&k.min_shared_fraction) {
+            return Err(MatcherError::Keyframe(
+                "min_shared_fraction",
+                format!("must be in [0, 1], got {}", k.min_shared_fraction),
+            ));
+        }
+        if !(k.max_disagreement_sigma.is_finite() && k.max_disagreement_sigma > 0.0) {
+            return Err(MatcherError::Keyframe(
+                "max_disagreement_sigma",
+                format!(
+                    "must be positive and finite, got {}",
+                    k.max_disagreement_sigma
+                ),
+            ));
+        }
         let odo = Odometry::new(cfg.odometry.clone());
         Ok(Self {
             cfg,
             prev: None,
             odo,
             scratch: Frame::default(),
+            keyframe: None,
+            keyframes: 0,
         })
     }
 
@@ -195,58 +314,19 @@ impl IcpOdometry {
         let initial = if self.cfg.constant_velocity_prior {
             self.odo.predict_step(dt).inverse()
         } else {
-            egoradar_types::Se2::IDENTITY
+            Se2::IDENTITY
         };
-
-        // Unusable covariances (not positive definite) fall back to Euclidean ICP inside.
-        let weighted = self.cfg.weight_by_track_covariance
-            && !prev.var.is_empty()
-            && prev.var.len() == prev.points.len()
-            && frame.var.len() == frame.points.len();
-        let variances = weighted.then_some(PointCovariances {
-            prev: &prev.var,
-            curr: &frame.var,
-        });
-        let mut used_track_ids = false;
-        let mut result = None;
-        if self.cfg.correspondence == Correspondence::TrackIds && !prev.ids.is_empty() {
-            let index: HashMap<u32, usize> = prev
-                .ids
-                .iter()
-                .enumerate()
-                .map(|(i, &id)| (id, i))
-                .collect();
-            let pairs: Vec<(usize, usize)> = frame
-                .ids
-                .iter()
-                .enumerate()
-                .filter_map(|(j, id)| index.get(id).map(|&i| (i, j)))
-                .collect();
-            if pairs.len() >= self.cfg.icp.min_points {
-                used_track_ids = true;
-                result = Some(icp_with_pairs_weighted(
-                    &prev.points,
-                    &frame.points,
-                    &pairs,
-                    variances,
-                    initial,
-                    &self.cfg.icp,
-                ));
-            }
-        }
-        let result = result.unwrap_or_else(|| {
-            icp_weighted(
-                &prev.points,
-                &frame.points,
-                variances,
-                initial,
-                &self.cfg.icp,
-            )
-        });
+        let (result, used_track_ids) = self.match_frames(&prev, &frame, initial);
         if result.status != IcpStatus::Ok {
             tracing::debug!(status = ?result.status, points = frame.points.len(), "ICP step invalid, constant-velocity fallback");
         }
-        let (step, cov) = platform_step_from_point_transform(&result.transform, &result.covariance);
+        let (mut step, cov) =
+            platform_step_from_point_transform(&result.transform, &result.covariance);
+        if !result.is_valid() {
+            self.keyframe = None;
+        } else if self.cfg.keyframe.enabled {
+            step = self.keyframe_step(&frame, step, &cov);
+        }
         let out = self.odo.integrate(&StepEstimate {
             from_stamp_ns: prev.stamp_ns,
             to_stamp_ns: frame.stamp_ns,
@@ -264,5 +344,209 @@ impl IcpOdometry {
             icp: result,
             used_track_ids,
         }))
+    }
+
+    /// ICP from `from` to `to` (track-id pairs when configured and enough ids persist, else
+    /// nearest neighbours); whether track ids were used.
+    fn match_frames(&self, from: &Frame, to: &Frame, initial: Se2) -> (IcpResult, bool) {
+        // Unusable covariances (not positive definite) fall back to Euclidean ICP inside.
+        let weighted = self.cfg.weight_by_track_covariance
+            && !from.var.is_empty()
+            && from.var.len() == from.points.len()
+            && to.var.len() == to.points.len();
+        let variances = weighted.then_some(PointCovariances {
+            prev: &from.var,
+            curr: &to.var,
+        });
+        if self.cfg.correspondence == Correspondence::TrackIds && !from.ids.is_empty() {
+            let pairs = shared_ids(from, to);
+            if pairs.len() >= self.cfg.icp.min_points {
+                let result = icp_with_pairs_weighted(
+                    &from.points,
+                    &to.points,
+                    &pairs,
+                    variances,
+                    initial,
+                    &self.cfg.icp,
+                );
+                return (result, true);
+            }
+        }
+        let result = icp_weighted(&from.points, &to.points, variances, initial, &self.cfg.icp);
+        (result, false)
+    }
+
+    /// The step to `frame`: the frame-to-frame `step` (covariance `cov`) fused with the
+    /// match against the keyframe. The pose relative to the keyframe is a small Kalman
+    /// filter: predicted by the frame-to-frame steps (precise from one frame to the next, but
+    /// a random walk), updated by the keyframe match (noisier per frame, but it does not
+    /// accumulate). Taking the keyframe match alone measured better on the simulated
+    /// wheelchair runs but twice worse at 6 km/h in the synthetic corridor of
+    /// `tests/pipeline.rs`, where keyframes change every few metres and each change locks
+    /// in one frame's noise; the blend is the better of the two on both. Replaces the
+    /// keyframe when it is too old, shares too few tracks with `frame`, or its match failed
+    /// or disagreed.
+    fn keyframe_step(&mut self, frame: &Frame, step: Se2, cov: &Matrix3<f64>) -> Se2 {
+        let kcfg = &self.cfg.keyframe;
+        let mut chosen = step;
+        let mut keep = false;
+        if let Some(kf) = self.keyframe.as_ref().filter(|kf| kf.age < kcfg.max_frames) {
+            let (predicted, predicted_cov) =
+                compose_with_covariance(kf.rel, &kf.rel_cov, step, cov);
+            // Static points move by the inverse of the keyframe-to-now platform motion.
+            let (result, _) = self.match_frames(&kf.frame, frame, predicted.inverse());
+            let mut rel = predicted;
+            let mut rel_cov = predicted_cov;
+            if result.is_valid() {
+                let (measured, measured_cov) =
+                    platform_step_from_point_transform(&result.transform, &result.covariance);
+                let d = Vector3::new(
+                    measured.x - predicted.x,
+                    measured.y - predicted.y,
+                    wrap_angle(measured.yaw - predicted.yaw),
+                );
+                let s = predicted_cov + measured_cov;
+                if let Some(si) = s.try_inverse() {
+                    let m2 = (d.transpose() * si * d)[0];
+                    if m2 <= kcfg.max_disagreement_sigma.powi(2) {
+                        let k = predicted_cov * si;
+                        let dx = k * d;
+                        rel = Se2::new(
+                            predicted.x + dx[0],
+                            predicted.y + dx[1],
+                            predicted.yaw + dx[2],
+                        );
+                        let p = (Matrix3::identity() - k) * predicted_cov;
+                        rel_cov = (p + p.transpose()) * 0.5;
+                        let shared = if frame.ids.is_empty() || kf.frame.ids.is_empty() {
+                            frame.points.len()
+                        } else {
+                            shared_ids(&kf.frame, frame).len()
+                        };
+                        keep =
+                            shared as f64 >= kcfg.min_shared_fraction * frame.points.len() as f64;
+                    } else {
+                        tracing::debug!(
+                            ?measured,
+                            ?predicted,
+                            "keyframe match disagrees with the frame-to-frame steps"
+                        );
+                    }
+                }
+            }
+            if rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() {
+                chosen = kf.rel.between(&rel);
+            }
+            if keep {
+                let kf = self.keyframe.as_mut().expect("checked above");
+                kf.rel = rel;
+                kf.rel_cov = rel_cov;
+                kf.age += 1;
+            }
+        }
+        if !keep {
+            let pose = self.odo.pose().compose(&chosen);
+            let kf = self.keyframe.get_or_insert_with(Keyframe::default);
+            kf.frame.clone_from(frame);
+            kf.pose = pose;
+            kf.rel = Se2::IDENTITY;
+            kf.rel_cov = Matrix3::zeros();
+            kf.age = 0;
+            self.keyframes += 1;
+        }
+        chosen
+    }
+
+    /// Keyframes taken so far.
+    pub fn keyframes(&self) -> u64 {
+        self.keyframes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A static scene seen from a platform driving 0.1 m per frame; `ids` name the points.
+    fn frame_points(scene: &[Point], k: u32) -> Vec<Point> {
+        let inv = Se2::new(0.1 * k as f64, 0.0, 0.0).inverse();
+        scene.iter().map(|p| inv.transform_point(*p)).collect()
+    }
+
+    fn scene() -> Vec<Point> {
+        (0..12)
+            .map(|i| {
+                [
+                    2.0 + 0.7 * i as f64,
+                    if i % 2 == 0 {
+                        1.5
+                    } else {
+                        -1.2 - 0.1 * i as f64
+                    },
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_keyframe_is_kept_while_its_tracks_persist_and_replaced_when_they_are_gone() {
+        let scene = scene();
+        let mut m = IcpOdometry::new(MatcherConfig::default()).unwrap();
+        let ids: Vec<u32> = (0..12).collect();
+        for k in 0..6 {
+            m.process_points(k as u64 * 100_000_000, &frame_points(&scene, k), Some(&ids))
+                .unwrap();
+        }
+        assert_eq!(m.keyframes(), 1, "one keyframe while every track persists");
+        // The tracker renumbers everything (e.g. after a restart): nothing is shared.
+        let renumbered: Vec<u32> = (100..112).collect();
+        let out = m
+            .process_points(600_000_000, &frame_points(&scene, 6), Some(&renumbered))
+            .unwrap()
+            .unwrap();
+        assert_eq!(m.keyframes(), 2);
+        assert!(
+            (out.odometry.pose.x - 0.6).abs() < 1e-6,
+            "{:?}",
+            out.odometry.pose
+        );
+        assert!(out.odometry.pose.y.abs() < 1e-6);
+    }
+
+    #[test]
+    fn keyframe_settings_that_make_no_sense_are_refused_by_name() {
+        for (cfg, field) in [
+            (
+                KeyframeConfig {
+                    max_frames: 0,
+                    ..KeyframeConfig::default()
+                },
+                "max_frames",
+            ),
+            (
+                KeyframeConfig {
+                    min_shared_fraction: 1.5,
+                    ..KeyframeConfig::default()
+                },
+                "min_shared_fraction",
+            ),
+            (
+                KeyframeConfig {
+                    max_disagreement_sigma: f64::NAN,
+                    ..KeyframeConfig::default()
+                },
+                "max_disagreement_sigma",
+            ),
+        ] {
+            let err = IcpOdometry::new(MatcherConfig {
+                keyframe: cfg,
+                ..MatcherConfig::default()
+            })
+            .unwrap_err();
+            assert!(
+                matches!(err, MatcherError::Keyframe(f, _) if f == field),
+                "{err}"
+            );
+        }
     }
 }

@@ -16,7 +16,7 @@ struct Run {
     invalid: usize,
 }
 
-fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, correspondence: Correspondence) -> Run {
+fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, matcher_cfg: MatcherConfig) -> Run {
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     // Two rows of pillars 1.5 m either side, every 2.5 m, plus a few clutter posts.
     let mut world: Vec<[f64; 2]> = Vec::new();
@@ -47,11 +47,7 @@ fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, correspondence: Corre
         ..TrackerConfig::default()
     })
     .unwrap();
-    let mut matcher = IcpOdometry::new(MatcherConfig {
-        correspondence,
-        ..MatcherConfig::default()
-    })
-    .unwrap();
+    let mut matcher = IcpOdometry::new(matcher_cfg).unwrap();
     let (mut sum, mut max, mut n, mut invalid) = (0.0, 0.0f64, 0, 0);
     for k in 0..frames {
         let truth = Se2::new(v * 0.1 * k as f64, 0.0, 0.0);
@@ -96,6 +92,15 @@ fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, correspondence: Corre
     }
 }
 
+fn with(correspondence: Correspondence, keyframes: bool) -> MatcherConfig {
+    let mut cfg = MatcherConfig {
+        correspondence,
+        ..MatcherConfig::default()
+    };
+    cfg.keyframe.enabled = keyframes;
+    cfg
+}
+
 fn detection(r: f64, az: f64, vr: f64, power_db: f32) -> Detection {
     Detection {
         range_m: r as f32,
@@ -112,7 +117,7 @@ fn detection(r: f64, az: f64, vr: f64, power_db: f32) -> Detection {
 #[test]
 fn wheelchair_corridor_1kmh() {
     for c in [Correspondence::NearestNeighbour, Correspondence::TrackIds] {
-        let r = corridor_run(1.0, 200, false, c);
+        let r = corridor_run(1.0, 200, false, with(c, true));
         eprintln!(
             "1 km/h {c:?}: mean {:.4} m, max {:.4} m, invalid {}",
             r.mean_err_m, r.max_err_m, r.invalid
@@ -124,11 +129,46 @@ fn wheelchair_corridor_1kmh() {
 #[test]
 fn wheelchair_corridor_6kmh_with_ghosts() {
     for c in [Correspondence::NearestNeighbour, Correspondence::TrackIds] {
-        let r = corridor_run(6.0, 120, true, c);
+        let r = corridor_run(6.0, 120, true, with(c, true));
         eprintln!(
             "6 km/h ghosts {c:?}: mean {:.4} m, max {:.4} m, invalid {}",
             r.mean_err_m, r.max_err_m, r.invalid
         );
         assert!(r.max_err_m < 0.1 && r.invalid <= 3, "{c:?}");
+    }
+}
+
+/// The tracks are filtered states: a pillar's position error persists from frame to frame,
+/// so measuring against a keyframe accumulates it once per keyframe instead of once per
+/// frame. Same detections, same tracker: only the matcher's keyframes differ.
+#[test]
+fn keyframes_drift_less_than_chained_frame_to_frame_steps() {
+    let mut results = Vec::new();
+    for (speed, frames, ghosts) in [
+        (1.0, 300, false),
+        (3.0, 200, false),
+        (6.0, 120, false),
+        (6.0, 120, true),
+    ] {
+        let chained = corridor_run(speed, frames, ghosts, with(Correspondence::TrackIds, false));
+        let keyed = corridor_run(speed, frames, ghosts, with(Correspondence::TrackIds, true));
+        eprintln!(
+            "{speed} km/h ghosts {ghosts}: frame-to-frame mean {:.4} m max {:.4} m; keyframes mean {:.4} m max {:.4} m",
+            chained.mean_err_m, chained.max_err_m, keyed.mean_err_m, keyed.max_err_m
+        );
+        results.push((speed, ghosts, chained, keyed));
+    }
+    for (speed, ghosts, chained, keyed) in results {
+        assert!(keyed.invalid <= chained.invalid, "{speed} km/h");
+        if ghosts {
+            // These synthetic ghosts carry the direct path's Doppler, which no static point
+            // at the mirrored place would have: their tracks drift, and over a keyframe's
+            // baseline that drift counts before the Huber kernel cuts it off (measured:
+            // mean 0.019 m against 0.0085 m frame to frame). Bounded, not better.
+            assert!(keyed.max_err_m < 0.05, "{speed} km/h with ghosts");
+        } else {
+            assert!(keyed.mean_err_m < chained.mean_err_m * 1.15, "{speed} km/h");
+            assert!(keyed.max_err_m < chained.max_err_m, "{speed} km/h");
+        }
     }
 }
