@@ -2,6 +2,7 @@
 //! subcommand (`egoradar service <name>`, each its own process), and the topic tools.
 
 mod eval_cmd;
+mod export_cmd;
 mod launch_cmd;
 mod posegraph_cmd;
 mod services;
@@ -85,6 +86,9 @@ enum Command {
         #[arg(long)]
         domain: Option<String>,
     },
+    /// Write a simulated run of a launch file as a TI DCA1000 capture (adc_data.bin, the
+    /// mmWave SDK .cfg, radar.toml, groundtruth.tum) for launch/dca1000-file.toml.
+    ExportDca1000(export_cmd::ExportArgs),
     /// SE(2) pose graphs in g2o format.
     Posegraph {
         #[command(subcommand)]
@@ -193,6 +197,7 @@ fn run(cli: Cli) -> Result<()> {
             plots,
             t_max_diff,
         } => eval_cmd::eval(&gt, &est, json, plots.as_deref(), t_max_diff),
+        Command::ExportDca1000(args) => export_cmd::export(&args),
         Command::Posegraph {
             command:
                 PosegraphCommand::Optimize {

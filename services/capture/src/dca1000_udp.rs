@@ -41,7 +41,7 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::ops::Range;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use egoradar_types::msg::{ComplexI16, FLAG_LOST_SAMPLES};
 
@@ -552,6 +552,9 @@ pub struct UdpReceiverConfig {
     pub idle_timeout: Duration,
     /// Kernel receive buffer to ask for (the DCA1000 streams tens of MB/s).
     pub recv_buffer_bytes: usize,
+    /// Longest a single wait on the socket lasts, so a caller of
+    /// [`Dca1000UdpReceiver::try_next_frame`] regains control this often.
+    pub poll_interval: Duration,
 }
 
 impl UdpReceiverConfig {
@@ -560,6 +563,7 @@ impl UdpReceiverConfig {
             reassembler: ReassemblerConfig::new(frame_bytes),
             idle_timeout: Duration::from_secs(1),
             recv_buffer_bytes: 8 << 20,
+            poll_interval: Duration::from_millis(50),
         }
     }
 }
@@ -571,6 +575,12 @@ pub struct Dca1000UdpReceiver {
     addr: String,
     reassembler: Reassembler,
     buf: Vec<u8>,
+    idle_timeout: Duration,
+    poll_interval: Duration,
+    /// When the last datagram (of any kind) arrived.
+    last_datagram: Option<Instant>,
+    /// Where the first datagram came from (the DCA1000 sends from 192.168.33.180).
+    peer: Option<SocketAddr>,
 }
 
 impl Dca1000UdpReceiver {
@@ -592,9 +602,11 @@ impl Dca1000UdpReceiver {
             addr: addr.clone(),
             reason: e.to_string(),
         };
-        socket
-            .set_read_timeout(Some(cfg.idle_timeout.max(Duration::from_millis(1))))
-            .map_err(io)?;
+        let poll_interval = cfg
+            .poll_interval
+            .min(cfg.idle_timeout)
+            .max(Duration::from_millis(1));
+        socket.set_read_timeout(Some(poll_interval)).map_err(io)?;
         let sock = socket2::SockRef::from(&socket);
         if let Err(e) = sock.set_recv_buffer_size(cfg.recv_buffer_bytes) {
             tracing::warn!(%addr, error = %e, "could not enlarge the UDP receive buffer");
@@ -613,7 +625,63 @@ impl Dca1000UdpReceiver {
             addr,
             reassembler: Reassembler::new(cfg.reassembler),
             buf: vec![0; 65536],
+            idle_timeout: cfg.idle_timeout,
+            poll_interval,
+            last_datagram: None,
+            peer: None,
         })
+    }
+
+    /// How long since the last datagram arrived; `None` before the first.
+    pub fn idle_for(&self) -> Option<Duration> {
+        self.last_datagram.map(|t| t.elapsed())
+    }
+
+    /// The sender of the first datagram.
+    pub fn peer(&self) -> Option<SocketAddr> {
+        self.peer
+    }
+
+    /// End of stream: emit every frame still being assembled ([`Reassembler::finish`]);
+    /// [`Dca1000UdpReceiver::try_next_frame`] then returns them.
+    pub fn finish(&mut self) {
+        self.reassembler.finish();
+    }
+
+    /// The next reassembled frame if one is ready or becomes ready within about `wait`
+    /// (waits on the socket last at most the poll interval each); `Ok(None)` otherwise.
+    /// Never flushes a partial frame: that is [`Dca1000UdpReceiver::finish`]'s job, or a
+    /// later frame's, when it pushes the frame out of the window.
+    pub fn try_next_frame(&mut self, wait: Duration) -> Result<Option<Frame>, UdpError> {
+        let deadline = Instant::now() + wait;
+        loop {
+            if let Some(f) = self.reassembler.pop() {
+                return Ok(Some(f));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            match self.socket.recv_from(&mut self.buf) {
+                Ok((n, from)) => {
+                    self.last_datagram = Some(Instant::now());
+                    if self.peer.is_none() {
+                        tracing::info!(%from, local = %self.addr, "first DCA1000 datagram");
+                        self.peer = Some(from);
+                    }
+                    let _ = self.reassembler.push(&self.buf[..n]);
+                }
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                // ICMP port unreachable from an earlier send on a connected socket.
+                Err(e) if e.kind() == ErrorKind::ConnectionRefused => {}
+                Err(e) => {
+                    return Err(UdpError::Io {
+                        addr: self.addr.clone(),
+                        reason: e.to_string(),
+                    })
+                }
+            }
+        }
     }
 
     pub fn local_addr(&self) -> Option<SocketAddr> {
@@ -631,30 +699,18 @@ impl Dca1000UdpReceiver {
     /// Block until the next frame is reassembled. `Ok(None)` when no packet came for the
     /// idle timeout and no frame is left (the stream stopped; call again to keep waiting).
     pub fn next_frame(&mut self) -> Result<Option<Frame>, UdpError> {
+        let start = Instant::now();
         loop {
-            if let Some(f) = self.reassembler.pop() {
+            if let Some(f) = self.try_next_frame(self.poll_interval)? {
                 return Ok(Some(f));
             }
-            match self.socket.recv(&mut self.buf) {
-                Ok(n) => {
-                    let _ = self.reassembler.push(&self.buf[..n]);
+            let quiet_since = self.last_datagram.map_or(start, |t| t.max(start));
+            if quiet_since.elapsed() >= self.idle_timeout {
+                if self.reassembler.has_pending() {
+                    self.reassembler.finish();
+                    continue;
                 }
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    if self.reassembler.has_pending() {
-                        self.reassembler.finish();
-                        continue;
-                    }
-                    return Ok(None);
-                }
-                Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                // ICMP port unreachable from an earlier send on a connected socket.
-                Err(e) if e.kind() == ErrorKind::ConnectionRefused => {}
-                Err(e) => {
-                    return Err(UdpError::Io {
-                        addr: self.addr.clone(),
-                        reason: e.to_string(),
-                    })
-                }
+                return Ok(None);
             }
         }
     }

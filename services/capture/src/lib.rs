@@ -13,12 +13,15 @@
 //! * [`dca1000`]: DCA1000 raw `.bin` captures (xWR14xx/16xx/18xx layouts), reader and writer.
 //! * [`dca1000_udp`]: the DCA1000's raw UDP data stream: packet parser, frame reassembler,
 //!   blocking receiver.
+//! * [`dca1000_export`]: a simulated run written as a TI capture (`adc_data.bin`, the
+//!   mmWave SDK `.cfg`, `radar.toml`, `groundtruth.tum`).
 //!
 //! [`Simulator`] ties a radar, a scene and a trajectory together; it renders any frame
 //! independently of the others (deterministic per seed and frame), so frames can be made
 //! in any order or in parallel. No IPC here.
 
 pub mod dca1000;
+pub mod dca1000_export;
 pub mod dca1000_udp;
 pub mod phasor;
 pub mod scene;

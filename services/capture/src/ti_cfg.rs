@@ -393,6 +393,87 @@ impl Default for CfgOptions {
     }
 }
 
+impl CfgOptions {
+    /// The values `radar` gives what a `.cfg` does not carry (name, maximum range, mount, RF
+    /// front end): with them, the `.cfg` that [`write_cfg`] makes of `radar` reads back as
+    /// `radar` itself ([`radar_differences`] is empty).
+    pub fn from_radar(radar: &RadarConfig) -> Self {
+        Self {
+            device: None,
+            name: Some(radar.name.clone()),
+            max_range_m: Some(radar.max_range_m),
+            mount: radar.mount,
+            tx_antenna_gain_dbi: radar.tx_antenna_gain_dbi,
+            rx_antenna_gain_dbi: radar.rx_antenna_gain_dbi,
+            element_beamwidth_az_deg: radar.element_beamwidth_az_deg,
+            element_beamwidth_el_deg: radar.element_beamwidth_el_deg,
+            noise_figure_db: radar.noise_figure_db,
+        }
+    }
+}
+
+/// The fields in which two radar configurations differ, as `field: a vs b` (empty when they
+/// are the same radar, bit for bit).
+pub fn radar_differences(a: &RadarConfig, b: &RadarConfig) -> Vec<String> {
+    let (ta, tb) = (a.to_toml(), b.to_toml());
+    if ta == tb {
+        return Vec::new();
+    }
+    let (va, vb): (Vec<&str>, Vec<&str>) = (ta.lines().collect(), tb.lines().collect());
+    let mut out = Vec::new();
+    // Array-of-table entries ([[tx]], [[rx]]) repeat keys; name them by their position.
+    let mut section = String::new();
+    let mut counts = std::collections::HashMap::<String, usize>::new();
+    for i in 0..va.len().max(vb.len()) {
+        let la = va.get(i).copied().unwrap_or("");
+        let lb = vb.get(i).copied().unwrap_or("");
+        let head = la.trim();
+        if head.starts_with('[') {
+            let name = head.trim_matches(|c| c == '[' || c == ']').to_string();
+            let n = counts.entry(name.clone()).or_insert(0);
+            section = if head.starts_with("[[") {
+                format!("{name}[{n}].")
+            } else {
+                format!("{name}.")
+            };
+            *n += 1;
+        }
+        if la != lb {
+            out.push(format!("{section}{la} vs {lb}"));
+        }
+    }
+    if va.len() != vb.len() {
+        out.push(format!(
+            "{} vs {} lines of configuration",
+            va.len(),
+            vb.len()
+        ));
+    }
+    out
+}
+
+/// The first board of `candidates` whose antennas hold `radar`'s (every TX and RX at a
+/// board position), with, for each board that does not, why.
+pub fn fit_device(radar: &RadarConfig, candidates: &[Device]) -> Result<Device, CfgError> {
+    let mut why = Vec::new();
+    for &d in candidates {
+        match write_cfg(radar, d) {
+            Ok(_) => return Ok(d),
+            Err(CfgError::Option { reason, .. }) => why.push(format!("{d}: {reason}")),
+            Err(e) => why.push(format!("{d}: {e}")),
+        }
+    }
+    Err(CfgError::Option {
+        file: "<generated>".into(),
+        option: "radar",
+        reason: format!(
+            "radar `{}` cannot be expressed as a TI mmWave SDK .cfg on any of the boards tried ({})",
+            radar.name,
+            why.join("; ")
+        ),
+    })
+}
+
 struct Ctx<'a> {
     file: &'a str,
     line: usize,

@@ -1,0 +1,136 @@
+//! `egoradar export-dca1000 LAUNCH --out DIR`: a simulated run of a launch file written as a
+//! TI capture (`adc_data.bin` in the DCA1000 layout, the mmWave SDK `profile.cfg`,
+//! `radar.toml` for what the `.cfg` does not carry, `groundtruth.tum`), and the command that
+//! runs `launch/dca1000-file.toml` on it.
+
+use anyhow::{bail, Context, Result};
+use egoradar_capture::dca1000_export::{export_simulation, ExportOptions};
+use egoradar_capture::ti_cfg::Device;
+use egoradar_capture::{SimulationConfig, Simulator};
+use egoradar_types::RadarConfig;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// Launch file whose capture process simulates the run, e.g. launch/uav-warehouse-1.toml
+    launch: PathBuf,
+    /// Output directory
+    #[arg(long)]
+    out: PathBuf,
+    /// Override a value of the launch file, as `egoradar launch --set` (capture.max_frames=20)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// The capture process of the launch file (default: the one running the capture service)
+    #[arg(long)]
+    process: Option<String>,
+    /// TI board: xwr14xx, xwr16xx or xwr18xx (default: the first that holds the radar's
+    /// antennas, in that order but xwr18xx before xwr16xx)
+    #[arg(long)]
+    device: Option<String>,
+    /// LVDS lanes (2 or 4) if not the device's default
+    #[arg(long)]
+    lanes: Option<usize>,
+}
+
+/// The radar of a capture section: a preset name or a radar TOML file (as the capture
+/// service reads `radar`).
+fn load_radar(spec: &str) -> Result<RadarConfig> {
+    if egoradar_types::config::PRESET_NAMES.contains(&spec) {
+        return Ok(RadarConfig::preset(spec)?);
+    }
+    let text = std::fs::read_to_string(spec)
+        .with_context(|| format!("radar `{spec}` is neither a preset nor a readable file"))?;
+    RadarConfig::from_toml(&text).with_context(|| format!("radar configuration {spec}"))
+}
+
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let launch =
+        egoradar_launcher::load_launch(&args.launch, &args.set, crate::services::KNOWN_SERVICES)?;
+    let process = match &args.process {
+        Some(name) => launch
+            .process(name)
+            .with_context(|| format!("{}: no process `{name}`", args.launch.display()))?,
+        None => launch
+            .processes
+            .iter()
+            .find(|p| p.service == "capture")
+            .with_context(|| format!("{}: no capture process", args.launch.display()))?,
+    };
+    let mut section = process.config.clone();
+    let source = match section.remove("source") {
+        None => "simulator".to_string(),
+        Some(toml::Value::String(s)) => s,
+        Some(other) => bail!("{}.source must be a string, found {other}", process.name),
+    };
+    if source != "simulator" {
+        bail!(
+            "{}: process `{}` has source `{source}`: only a simulated run can be exported",
+            args.launch.display(),
+            process.name
+        );
+    }
+    let radar_spec = match section.remove("radar") {
+        None => "wheelchair-79g".to_string(),
+        Some(toml::Value::String(s)) => s,
+        Some(other) => bail!("{}.radar must be a string, found {other}", process.name),
+    };
+    let radar = load_radar(&radar_spec).with_context(|| format!("radar = {radar_spec:?}"))?;
+    section.remove("pacing");
+    let sim_config: SimulationConfig = section
+        .try_into()
+        .with_context(|| format!("{}: simulation settings", process.name))?;
+    let sim = Simulator::new(radar, &sim_config).context("simulation settings")?;
+    let options = ExportOptions {
+        device: args
+            .device
+            .as_deref()
+            .map(|d| {
+                Device::parse(d).with_context(|| {
+                    format!("--device `{d}`: expected xwr14xx, xwr16xx or xwr18xx")
+                })
+            })
+            .transpose()?,
+        lanes: args.lanes,
+    };
+    let total = sim.frame_count();
+    tracing::info!(
+        "exporting {total} frames of {} ({}) to {}",
+        launch.name,
+        sim.radar().name,
+        args.out.display()
+    );
+    let start = Instant::now();
+    let mut last = Instant::now();
+    let report = export_simulation(&sim, &args.out, &options, &mut |done, total| {
+        if last.elapsed().as_secs_f64() >= 2.0 || done == total {
+            last = Instant::now();
+            tracing::info!(
+                "frame {done}/{total} ({:.0} %, {:.1} s)",
+                100.0 * done as f64 / total.max(1) as f64,
+                start.elapsed().as_secs_f64()
+            );
+        }
+    })
+    .with_context(|| format!("exporting {} as a TI capture", args.launch.display()))?;
+    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    println!(
+        "{} frames of {} on the {} ({} bytes per frame, {} frames with clipped samples) in {}",
+        report.frames,
+        sim.radar().name,
+        report.device,
+        report.frame_bytes,
+        report.saturated_frames,
+        args.out.display()
+    );
+    println!("run it with:");
+    println!(
+        "  egoradar launch launch/dca1000-file.toml --set capture.file={} --set capture.cfg={} \
+         --set capture.rf={} --set capture.ground_truth={}",
+        abs(&report.bin).display(),
+        abs(&report.cfg).display(),
+        abs(&report.radar).display(),
+        abs(&report.ground_truth).display()
+    );
+    Ok(())
+}
