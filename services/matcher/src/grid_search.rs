@@ -34,6 +34,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
+mod kernel;
+
 // ---------------------------------------------------------------------------------------
 // Configuration
 
@@ -429,18 +431,17 @@ impl ScanGeometry {
 }
 
 /// One frame's range-azimuth map prepared for matching: normalised values (see
-/// [`Intensity`]) stored as vertical pairs — cell `(r, a)` holds `v(r, a)` and `v(r + 1, a)`
-/// side by side, the last row and column duplicated — so that a bilinear read is one load of
-/// four adjacent floats with no edge cases. Reloading a scan of the same shape does not
-/// allocate.
+/// [`Intensity`]), row-major with the last row and column duplicated (and a few floats of
+/// padding at the end), so that a bilinear read, or a whole vector of a range-interpolated
+/// row, has no edge cases. Reloading a scan of the same shape does not allocate.
 #[derive(Debug, Clone)]
 pub struct Scan {
     geometry: ScanGeometry,
     /// Radar pose in `base_link`.
     mount: Se2,
     stamp_ns: u64,
-    /// `n_range × (n_azimuth + 1)` pairs, row-major.
-    pairs: Vec<f32>,
+    /// `(n_range + 1) × (n_azimuth + 1)` values, row-major, then [`GRID_PAD`] zeros.
+    grid: Vec<f32>,
     /// Cells per row (`n_azimuth + 1`).
     stride: usize,
     non_finite: usize,
@@ -460,7 +461,7 @@ impl Scan {
             geometry,
             mount,
             stamp_ns,
-            pairs: Vec::new(),
+            grid: Vec::new(),
             stride: 0,
             non_finite: 0,
             scratch: Vec::new(),
@@ -523,7 +524,7 @@ impl Scan {
         self.mount = mount;
         self.stamp_ns = stamp_ns;
         self.stride = na + 1;
-        self.pairs.resize(nr * (na + 1) * 2, 0.0);
+        self.grid.resize((nr + 1) * (na + 1) + GRID_PAD, 0.0);
         self.scratch.resize(na.max(self.scratch.len()), 0.0);
         self.non_finite = power.iter().filter(|p| !p.is_finite()).count();
 
@@ -547,20 +548,14 @@ impl Scan {
             }
         };
         let stride = self.stride;
-        let pairs = &mut self.pairs;
-        for (r, row) in power.chunks_exact(na).enumerate() {
-            for a in 0..stride {
-                let v = map(row[a.min(na - 1)]);
-                pairs[(r * stride + a) * 2] = v;
-                if r > 0 {
-                    pairs[((r - 1) * stride + a) * 2 + 1] = v;
-                }
+        let grid = &mut self.grid;
+        for (row, out) in power.chunks_exact(na).zip(grid.chunks_exact_mut(stride)) {
+            for (o, &p) in out.iter_mut().zip(row) {
+                *o = map(p);
             }
+            out[na] = out[na - 1];
         }
-        for a in 0..stride {
-            let i = ((nr - 1) * stride + a) * 2;
-            pairs[i + 1] = pairs[i];
-        }
+        grid.copy_within((nr - 1) * stride..nr * stride, nr * stride);
         Ok(())
     }
 
@@ -600,7 +595,7 @@ impl Scan {
     /// Normalised value of cell `(r, a)`.
     pub fn value(&self, r: usize, a: usize) -> Option<f32> {
         (r < self.geometry.n_range && a < self.geometry.n_azimuth)
-            .then(|| self.pairs[(r * self.stride + a) * 2])
+            .then(|| self.grid[r * self.stride + a])
     }
 
     /// Bilinear interpolation at fractional bins; `None` outside the map.
@@ -615,7 +610,8 @@ impl Scan {
         let (rb, ab) = (range_bin as f32, azimuth_bin as f32);
         let (r0, a0) = (rb as usize, ab as usize);
         Some(bilinear(
-            &self.pairs,
+            &self.grid,
+            self.stride,
             r0 * self.stride + a0,
             rb - r0 as f32,
             ab - a0 as f32,
@@ -635,17 +631,20 @@ fn db(p: f32) -> f32 {
     10.0 * p.log10()
 }
 
-/// Bilinear read at pair cell `cell` (`r0 · stride + a0`) with weights towards the next
-/// range row and azimuth column. The caller keeps `r0 ≤ n_r − 1` and `a0 ≤ n_a − 1`, so the
-/// four floats exist thanks to the padding; one slice check covers them.
+/// Floats of zero padding after a scan's grid: whole-vector reads of its last row stay
+/// inside.
+const GRID_PAD: usize = 32;
+
+/// Bilinear read at cell `cell` (`r0 · stride + a0`) with weights towards the next range
+/// row and azimuth column. The caller keeps `r0 ≤ n_r − 1` and `a0 ≤ n_a − 1`, so the four
+/// cells exist thanks to the duplicated last row and column.
 #[inline(always)]
-fn bilinear(pairs: &[f32], cell: usize, wr: f32, wa: f32) -> f32 {
-    let w: &[f32; 4] = match pairs[cell * 2..cell * 2 + 4].try_into() {
-        Ok(w) => w,
-        Err(_) => return 0.0,
-    };
-    let lo = w[0] + (w[1] - w[0]) * wr;
-    let hi = w[2] + (w[3] - w[2]) * wr;
+fn bilinear(grid: &[f32], stride: usize, cell: usize, wr: f32, wa: f32) -> f32 {
+    let at = |i: usize| grid.get(i).copied().unwrap_or(0.0);
+    let (w0, w1) = (at(cell), at(cell + stride));
+    let (w2, w3) = (at(cell + 1), at(cell + stride + 1));
+    let lo = w0 + (w1 - w0) * wr;
+    let hi = w2 + (w3 - w2) * wr;
     lo + (hi - lo) * wa
 }
 
@@ -783,10 +782,11 @@ struct Samples {
 /// Rotation terms of one candidate yaw (the points turn by −θ).
 #[derive(Debug, Clone, Copy, Default)]
 struct Rot {
-    cos: f32,
-    sin: f32,
+    theta: f64,
+    cos: f64,
+    sin: f64,
     /// θ in azimuth bins of a uniform-angle grid.
-    shift_bins: f32,
+    shift_bins: f64,
 }
 
 /// Running sums of one candidate's Pearson correlation.
@@ -802,9 +802,9 @@ struct Acc {
 
 impl Acc {
     /// −∞ without enough overlap; 0 when either side is constant (no evidence either way).
-    fn pearson(&self, min_n: u32) -> f32 {
+    fn pearson_f64(&self, min_n: u32) -> f64 {
         if self.n < min_n.max(2) {
-            return f32::NEG_INFINITY;
+            return f64::NEG_INFINITY;
         }
         let n = self.n as f64;
         let vx = n * self.sxx - self.sx * self.sx;
@@ -815,7 +815,7 @@ impl Acc {
         }
         let r = (n * self.sxy - self.sx * self.sy) / (vx * vy).sqrt();
         if r.is_finite() {
-            r.clamp(-1.0, 1.0) as f32
+            r.clamp(-1.0, 1.0)
         } else {
             0.0
         }
@@ -825,14 +825,14 @@ impl Acc {
 /// The current scan as the hot loop reads it.
 #[derive(Clone, Copy)]
 struct View<'a> {
-    pairs: &'a [f32],
+    grid: &'a [f32],
     stride: usize,
-    inv_range_bin: f32,
-    max_rb: f32,
-    max_ab: f32,
+    inv_range_bin: f64,
+    max_rb: f64,
+    max_ab: f64,
     sine: bool,
-    first: f32,
-    inv_step: f32,
+    first: f64,
+    inv_step: f64,
 }
 
 impl<'a> View<'a> {
@@ -846,128 +846,20 @@ impl<'a> View<'a> {
             AzimuthGrid::UniformSine { first, step } => (true, first, step),
         };
         View {
-            pairs: &s.pairs,
+            grid: &s.grid,
             stride: s.stride,
-            inv_range_bin: (1.0 / g.range_bin_m) as f32,
-            max_rb: (g.n_range - 1) as f32,
-            max_ab: (g.n_azimuth - 1) as f32,
+            inv_range_bin: 1.0 / g.range_bin_m,
+            max_rb: (g.n_range - 1) as f64,
+            max_ab: (g.n_azimuth - 1) as f64,
             sine,
-            first: first as f32,
-            inv_step: (1.0 / step) as f32,
+            first,
+            inv_step: 1.0 / step,
         }
     }
 }
 
 /// How much lower than the best grid score the fitted peak may score and still be kept.
 const REFINE_TOLERANCE: f64 = 2e-3;
-
-/// One ROI sample as seen from a candidate translation: what every rotation reuses.
-#[derive(Debug, Clone, Copy, Default)]
-struct Pre {
-    /// Pair-cell index of the start of its lower range row.
-    row: u32,
-    /// Range weight towards the next row.
-    wr: f32,
-    /// Uniform-angle grid: azimuth bin at zero rotation. Sine grid: bearing cosine.
-    a: f32,
-    /// Sine grid: bearing sine.
-    b: f32,
-    /// The previous scan's value.
-    x: f32,
-}
-
-thread_local! {
-    /// Per-thread scratch of [`score_translation`], kept between calls so that a search
-    /// allocates nothing in steady state.
-    static PRE: std::cell::RefCell<Vec<Pre>> = const { std::cell::RefCell::new(Vec::new()) };
-}
-
-/// Score every rotation in `rots` for the radar translation `c`: `out[k]` is the Pearson
-/// correlation of the candidate (c, rots[k]). Range and bearing from `c` are computed once
-/// per sample; each rotation then only moves the bearing, and its sums stay in registers.
-fn score_translation(
-    view: View,
-    s: &Samples,
-    c: [f32; 2],
-    rots: &[Rot],
-    min_n: u32,
-    out: &mut [f32],
-) {
-    PRE.with(|pre| {
-        let mut pre = pre.borrow_mut();
-        pre.clear();
-        let (mut sx, mut sxx) = (0.0f64, 0.0f64);
-        for ((&px, &py), &x) in s.px.iter().zip(&s.py).zip(&s.val) {
-            let (dx, dy) = (px - c[0], py - c[1]);
-            let r = (dx * dx + dy * dy).sqrt();
-            let rb = r * view.inv_range_bin;
-            // Range does not change with rotation: out of range here is out for all.
-            if rb.is_nan() || rb > view.max_rb || r <= 0.0 {
-                continue;
-            }
-            let r0 = rb as usize;
-            let (a, b) = if view.sine {
-                (dx / r, dy / r)
-            } else {
-                ((fast_atan2(dy, dx) - view.first) * view.inv_step, 0.0)
-            };
-            pre.push(Pre {
-                row: (r0 * view.stride) as u32,
-                wr: rb - r0 as f32,
-                a,
-                b,
-                x,
-            });
-            sx += x as f64;
-            sxx += (x * x) as f64;
-        }
-        let n_in = pre.len() as u32;
-        for (rt, o) in rots.iter().zip(out.iter_mut()) {
-            // Sums over the samples that fall inside the scan; those that fall outside are
-            // rare and are taken off the shared Σx, Σx² instead of adding Σx per rotation.
-            let (mut sy, mut syy, mut sxy) = (0.0f32, 0.0f32, 0.0f32);
-            let (mut out_n, mut out_x, mut out_xx) = (0u32, 0.0f32, 0.0f32);
-            for p in pre.iter() {
-                let ab = if view.sine {
-                    // Bearing φ − θ: its sine without trigonometry; behind the radar is out.
-                    let sn = p.b * rt.cos - p.a * rt.sin;
-                    let cs = p.a * rt.cos + p.b * rt.sin;
-                    if cs < 0.0 {
-                        f32::NAN
-                    } else {
-                        (sn - view.first) * view.inv_step
-                    }
-                } else {
-                    p.a - rt.shift_bins
-                };
-                if ab >= 0.0 && ab <= view.max_ab {
-                    // SAFETY: 0 ≤ ab ≤ n_azimuth − 1 < 2³¹ was just checked (NaN fails the
-                    // check), so truncation is exact; the checked `as` conversion costs a
-                    // saturating sequence on the hottest line of the search.
-                    let a0 = unsafe { ab.to_int_unchecked::<i32>() };
-                    let wa = ab - a0 as f32;
-                    let y = bilinear(view.pairs, p.row as usize + a0 as usize, p.wr, wa);
-                    sy += y;
-                    syy += y * y;
-                    sxy += p.x * y;
-                } else {
-                    out_n += 1;
-                    out_x += p.x;
-                    out_xx += p.x * p.x;
-                }
-            }
-            let acc = Acc {
-                n: n_in - out_n,
-                sx: sx - out_x as f64,
-                sxx: sxx - out_xx as f64,
-                sy: sy as f64,
-                syy: syy as f64,
-                sxy: sxy as f64,
-            };
-            *o = acc.pearson(min_n);
-        }
-    });
-}
 
 /// One evaluated grid: axes and scores `[ix][iy][iθ]`.
 #[derive(Debug, Clone, Default)]
@@ -1013,10 +905,25 @@ impl Evaluated {
     }
 }
 
+/// Which implementation scores the candidates. All compute the same score (the tests hold
+/// them to it); they differ in speed only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Scorer {
+    /// `f32`, rotation blocks per sample, AVX2 + FMA when the CPU has them: the default.
+    #[default]
+    Fast,
+    /// The same algorithm without the AVX2 path (what a CPU without AVX2 runs).
+    Portable,
+    /// One candidate at a time, `f64`, `std` trigonometry, a two-pass Pearson: the
+    /// definition, for benchmarks and checks (about a hundred times slower).
+    Reference,
+}
+
 /// The grid search with its buffers, reused from frame to frame.
 #[derive(Debug, Clone)]
 pub struct GridMatcher {
     cfg: GridSearchConfig,
+    scorer: Scorer,
     samples: Samples,
     order: Vec<usize>,
     centres: Vec<(usize, usize)>,
@@ -1033,6 +940,7 @@ impl GridMatcher {
         cfg.validate()?;
         Ok(Self {
             cfg,
+            scorer: Scorer::default(),
             samples: Samples::default(),
             order: Vec::new(),
             centres: Vec::new(),
@@ -1046,6 +954,15 @@ impl GridMatcher {
 
     pub fn config(&self) -> &GridSearchConfig {
         &self.cfg
+    }
+
+    /// Score candidates with `scorer` from now on.
+    pub fn set_scorer(&mut self, scorer: Scorer) {
+        self.scorer = scorer;
+    }
+
+    pub fn scorer(&self) -> Scorer {
+        self.scorer
     }
 
     /// Match `curr` against `prev` and its keypoints, searching around the platform step
@@ -1307,8 +1224,7 @@ impl GridMatcher {
                     let th = g.angle_of_bin(a as f64);
                     s.px.push((range * th.cos()) as f32);
                     s.py.push((range * th.sin()) as f32);
-                    s.val
-                        .push(prev.pairs[(r as usize * prev.stride + a as usize) * 2]);
+                    s.val.push(prev.grid[r as usize * prev.stride + a as usize]);
                 }
             }
         }
@@ -1335,7 +1251,7 @@ impl GridMatcher {
             let th = centre[2] + (k as f64 - sr as f64) * out.steps[2];
             self.rots.push(rot(th, &view));
         }
-        let (rots, samples) = (&self.rots, &self.samples);
+        let (rots, samples, scorer) = (&self.rots, &self.samples, self.scorer);
         let ev = &*out;
         let (c0, steps, sides) = (ev.centre, ev.steps, ev.sides);
         out.scores
@@ -1344,48 +1260,45 @@ impl GridMatcher {
             .for_each(|(t, o)| {
                 let (ix, iy) = (t / d[1], t % d[1]);
                 let c = [
-                    (c0[0] + (ix as f64 - sides[0] as f64) * steps[0]) as f32,
-                    (c0[1] + (iy as f64 - sides[1] as f64) * steps[1]) as f32,
+                    c0[0] + (ix as f64 - sides[0] as f64) * steps[0],
+                    c0[1] + (iy as f64 - sides[1] as f64) * steps[1],
                 ];
-                score_translation(view, samples, c, rots, min_n, o);
+                score_with(scorer, &view, samples, c, rots, min_n, o);
             });
     }
 
     fn score_radar(&self, view: View, cand: [f64; 3], min_n: u32) -> f32 {
         let r = [rot(cand[2], &view)];
         let mut o = [f32::NEG_INFINITY];
-        score_translation(
-            view,
-            &self.samples,
-            [cand[0] as f32, cand[1] as f32],
-            &r,
-            min_n,
-            &mut o,
-        );
+        let c = [cand[0], cand[1]];
+        score_with(self.scorer, &view, &self.samples, c, &r, min_n, &mut o);
         o[0]
     }
 
     /// ROI samples inside the current scan at a candidate (for diagnostics).
     fn overlap(&self, view: View, cand: [f64; 3]) -> u32 {
         let r = rot(cand[2], &view);
-        let (c, s) = ((cand[2] as f32).cos(), (cand[2] as f32).sin());
+        let (c, s) = (r.cos as f32, r.sin as f32);
+        let (inv_range_bin, max_rb) = (view.inv_range_bin as f32, view.max_rb as f32);
+        let (first, inv_step, max_ab) =
+            (view.first as f32, view.inv_step as f32, view.max_ab as f32);
         let mut n = 0;
         for (&px, &py) in self.samples.px.iter().zip(&self.samples.py) {
             let (dx, dy) = (px - cand[0] as f32, py - cand[1] as f32);
             let rr = (dx * dx + dy * dy).sqrt();
-            let rb = rr * view.inv_range_bin;
-            if rb.is_nan() || rb > view.max_rb || rr <= 0.0 {
+            let rb = rr * inv_range_bin;
+            if rb.is_nan() || rb > max_rb || rr <= 0.0 {
                 continue;
             }
             let ab = if view.sine {
                 if dx * c + dy * s < 0.0 {
                     continue;
                 }
-                ((dy * c - dx * s) / rr - view.first) * view.inv_step
+                ((dy * c - dx * s) / rr - first) * inv_step
             } else {
-                (fast_atan2(dy, dx) - view.first) * view.inv_step - r.shift_bins
+                (fast_atan2(dy, dx) - first) * inv_step - r.shift_bins as f32
             };
-            if ab >= 0.0 && ab <= view.max_ab {
+            if ab >= 0.0 && ab <= max_ab {
                 n += 1;
             }
         }
@@ -1485,11 +1398,35 @@ impl GridMatcher {
     }
 }
 
+/// Score the rotations `rots` of the radar translation `c` with `scorer` into `out`.
+fn score_with(
+    scorer: Scorer,
+    view: &View,
+    samples: &Samples,
+    c: [f64; 2],
+    rots: &[Rot],
+    min_n: u32,
+    out: &mut [f32],
+) {
+    match scorer {
+        Scorer::Fast => kernel::score_translation(view, samples, c, rots, min_n, out),
+        Scorer::Portable => {
+            kernel::score_translation_on(kernel::Path::Portable, view, samples, c, rots, min_n, out)
+        }
+        Scorer::Reference => {
+            for (r, o) in rots.iter().zip(out.iter_mut()) {
+                *o = kernel::reference_score(view, samples, [c[0], c[1], r.theta], min_n) as f32;
+            }
+        }
+    }
+}
+
 fn rot(theta: f64, view: &View) -> Rot {
     Rot {
-        cos: theta.cos() as f32,
-        sin: theta.sin() as f32,
-        shift_bins: theta as f32 * view.inv_step,
+        theta,
+        cos: theta.cos(),
+        sin: theta.sin(),
+        shift_bins: theta * view.inv_step,
     }
 }
 
