@@ -1,5 +1,7 @@
-//! recorder: subscribes to the configured topics and writes them, byte for byte, to MCAP.
-//! Compression runs on the recorder library's writer thread, so receiving never waits on it.
+//! recorder: subscribes to the configured topics and writes them, byte for byte, to MCAP, with
+//! Foxglove-viewable channels beside them (`foxglove = true`, the default). Compression and
+//! the Foxglove conversion run on the recorder library's writer thread, so receiving never
+//! waits on them.
 
 use super::take_string;
 use anyhow::{anyhow, bail, Context, Result};
@@ -188,6 +190,9 @@ pub fn run(settings: Settings) -> Result<()> {
             &[
                 ("mcap.messages", stats.messages),
                 ("mcap.queue_full", stats.queue_full_drops),
+                ("foxglove.messages", stats.foxglove_messages),
+                ("foxglove.errors", stats.foxglove_errors),
+                ("foxglove.shed", stats.foxglove_shed),
             ],
         )?;
         if !running {
@@ -207,9 +212,12 @@ pub fn run(settings: Settings) -> Result<()> {
     let stats = out.stats();
     let files = out.finish()?;
     tracing::info!(
-        "wrote {} messages ({} bytes) to {}",
+        "wrote {} messages ({} bytes) and {} Foxglove messages ({} not convertible, {} shed) to {}",
         stats.messages,
         stats.bytes,
+        stats.foxglove_messages,
+        stats.foxglove_errors,
+        stats.foxglove_shed,
         files
             .iter()
             .map(|f| f.display().to_string())

@@ -233,6 +233,50 @@ fn verified_bytes<'a, V: Copy>(
     Ok(unsafe { core::slice::from_raw_parts(values.as_ptr().cast::<u8>(), size_of_val(values)) })
 }
 
+/// Copy values of a padding-free type back out of bytes (the inverse of `verified_bytes`); the
+/// bytes need not be aligned. Refuses types not in `PADDING_FREE` and lengths that are not a
+/// whole number of values.
+fn values_from_bytes<V: Copy>(bytes: &[u8], type_name: &str) -> Result<Vec<V>, String> {
+    let size = size_of::<V>();
+    if size == 0 || !PADDING_FREE.contains(&(type_name, size)) {
+        return Err(format!(
+            "type `{type_name}` ({size} bytes) has no verified padding-free layout"
+        ));
+    }
+    if !bytes.len().is_multiple_of(size) {
+        return Err(format!(
+            "{} bytes are not a whole number of {type_name} ({size} bytes)",
+            bytes.len()
+        ));
+    }
+    Ok(bytes
+        .chunks_exact(size)
+        // SAFETY: `V` is a type of `PADDING_FREE` (by its `ZeroCopySend` name and size, as in
+        // `verified_bytes`): only integers, floats and arrays of them, so every bit pattern is
+        // a valid `V`. Each chunk holds exactly `size_of::<V>()` readable bytes, and
+        // `read_unaligned` has no alignment requirement.
+        .map(|c| unsafe { core::ptr::read_unaligned(c.as_ptr().cast::<V>()) })
+        .collect())
+}
+
+/// Decode one raw message of topic `T` (header bytes, element bytes) back into its values.
+pub fn decode_message<T: Topic>(
+    header: &[u8],
+    elements: &[u8],
+) -> Result<(T::Header, Vec<T::Element>), String> {
+    if header.len() != size_of::<T::Header>() {
+        return Err(format!(
+            "header is {} bytes, {} is {}",
+            header.len(),
+            T::header_type_name(),
+            size_of::<T::Header>()
+        ));
+    }
+    let h = values_from_bytes::<T::Header>(header, T::header_type_name())?;
+    let e = values_from_bytes::<T::Element>(elements, T::element_type_name())?;
+    Ok((h[0], e))
+}
+
 /// The exact bytes of a topic's header.
 pub fn header_bytes<T: Topic>(header: &T::Header) -> Result<&[u8], RecorderError> {
     verified_bytes(core::slice::from_ref(header), T::header_type_name())
@@ -447,6 +491,34 @@ mod tests {
         assert_eq!(&b[64..66], &1i16.to_ne_bytes());
         assert_eq!(&b[66..68], &(-2i16).to_ne_bytes());
         assert_eq!(&b[68..70], &0x1234i16.to_ne_bytes());
+    }
+
+    #[test]
+    fn decode_inverts_the_bytes() {
+        let mut h = DetectionsHeader::default();
+        h.stream.seq = 7;
+        h.stream.count = 2;
+        let e = [
+            Detection {
+                range_m: 5.0,
+                azimuth_rad: 0.3,
+                ..Default::default()
+            },
+            Detection {
+                snr_db: f32::INFINITY,
+                ..Default::default()
+            },
+        ];
+        let b = message_bytes::<topics::Detections>(&h, &e).unwrap();
+        // Unaligned on purpose: the reader hands out bytes at any offset.
+        let mut shifted = vec![0u8];
+        shifted.extend_from_slice(&b);
+        let (h2, e2) =
+            decode_message::<topics::Detections>(&shifted[1..33], &shifted[33..]).unwrap();
+        assert_eq!(h2, h);
+        assert_eq!(e2, e);
+        assert!(decode_message::<topics::Detections>(&b[..31], &b[32..]).is_err());
+        assert!(decode_message::<topics::Detections>(&b[..32], &b[32..40]).is_err());
     }
 
     #[test]

@@ -42,6 +42,13 @@ pub struct RecorderConfig {
     pub split_duration_s: Option<f64>,
     /// File stem: `<base_name>.mcap` or `<base_name>_NNN.mcap`.
     pub base_name: String,
+    /// Write Foxglove-viewable channels (`/foxglove/<sensor>/...`, Foxglove's well-known
+    /// protobuf schemas) beside the raw ones.
+    pub foxglove: bool,
+    /// Serve the Foxglove channels live to the Foxglove app over WebSocket at this
+    /// `host:port`, which must be a loopback address (e.g. `127.0.0.1:8765`). Off unless set;
+    /// needs the recorder's `live` cargo feature.
+    pub foxglove_live: Option<String>,
 }
 
 impl Default for RecorderConfig {
@@ -54,6 +61,8 @@ impl Default for RecorderConfig {
             split_size_bytes: None,
             split_duration_s: None,
             base_name: "recording".into(),
+            foxglove: true,
+            foxglove_live: None,
         }
     }
 }
@@ -109,6 +118,30 @@ impl RecorderConfig {
                 format!("{b:?} must be a plain file stem (no separators, no .mcap)"),
             );
         }
+        if let Some(addr) = &self.foxglove_live {
+            if !self.foxglove {
+                return bad("foxglove_live", "needs `foxglove = true`".into());
+            }
+            let sock: std::net::SocketAddr = addr.parse().map_err(|_| RecorderError::Config {
+                field: "foxglove_live",
+                reason: format!("{addr:?} is not an address like 127.0.0.1:8765"),
+            })?;
+            if !sock.ip().is_loopback() {
+                return bad(
+                    "foxglove_live",
+                    format!(
+                        "{addr} is not a loopback address: the live server only binds to loopback"
+                    ),
+                );
+            }
+            if !cfg!(feature = "live") {
+                return bad(
+                    "foxglove_live",
+                    "this build has no live server (build with the `egoradar-recorder/live` feature)"
+                        .into(),
+                );
+            }
+        }
         Ok(())
     }
 
@@ -134,6 +167,35 @@ mod tests {
         assert!(c.splits());
         assert!(toml::from_str::<RecorderConfig>("topics = []").is_err());
         assert!(toml::from_str::<RecorderConfig>("compression = \"gzip\"").is_err());
+        assert!(c.foxglove, "Foxglove channels are on by default");
+        let c: RecorderConfig = toml::from_str("foxglove = false").unwrap();
+        assert!(!c.foxglove);
+        assert!(toml::from_str::<RecorderConfig>("foxglove = \"yes\"").is_err());
+    }
+
+    #[test]
+    fn the_live_server_is_loopback_only() {
+        let live = |addr: &str| RecorderConfig {
+            foxglove_live: Some(addr.into()),
+            ..Default::default()
+        };
+        for bad in ["0.0.0.0:8765", "192.168.1.5:8765", "localhost", "127.0.0.1"] {
+            match live(bad).validate() {
+                Err(RecorderError::Config { field, .. }) => assert_eq!(field, "foxglove_live"),
+                other => panic!("{bad}: {other:?}"),
+            }
+        }
+        let off = RecorderConfig {
+            foxglove: false,
+            ..live("127.0.0.1:8765")
+        };
+        assert!(off.validate().is_err());
+        let r = live("127.0.0.1:8765").validate();
+        assert_eq!(r.is_ok(), cfg!(feature = "live"), "{r:?}");
+        assert_eq!(
+            live("[::1]:8765").validate().is_ok(),
+            cfg!(feature = "live")
+        );
     }
 
     #[test]

@@ -8,17 +8,27 @@
 //! synchronously; [`RecorderThread`] puts it behind a bounded queue on its own thread.
 //! [`read_recording`] reads clean and cut-off recordings alike. No IPC here: the service
 //! subscribes and calls this.
+//!
+//! Beside the raw channels, each raw message is converted to Foxglove's well-known schemas
+//! (protobuf) on `/foxglove/<sensor>/...` channels ([`viz`]), after the raw message is
+//! written: a message that does not convert is counted and logged, never lost. Optionally
+//! (cargo feature `live`, config `foxglove_live`) the same messages go to a loopback
+//! WebSocket server for the Foxglove app.
 
 mod channel;
 mod config;
 mod error;
+#[cfg(feature = "live")]
+mod live;
 mod naming;
 mod reader;
 mod thread;
+pub mod viz;
 mod writer;
 
 pub use channel::{
-    element_bytes, header_bytes, message_bytes, ChannelSpec, BYTE_ORDER, RAW_ENCODING,
+    decode_message, element_bytes, header_bytes, message_bytes, ChannelSpec, BYTE_ORDER,
+    RAW_ENCODING,
 };
 pub use config::{Compression, RecorderConfig};
 pub use error::RecorderError;

@@ -7,7 +7,7 @@ use crate::writer::{ChannelId, Recorder, RecorderStats};
 use crate::RecorderError;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -23,6 +23,8 @@ enum Cmd {
         log_time_ns: u64,
         header_len: usize,
         data: Vec<u8>,
+        /// Convert for Foxglove (false: shed, the queue was backlogged).
+        convert: bool,
     },
     AddChannel(ChannelSpec, Reply<ChannelId>),
     Flush(Reply<()>),
@@ -33,6 +35,11 @@ struct Shared {
     messages: AtomicU64,
     bytes: AtomicU64,
     queue_full_drops: AtomicU64,
+    foxglove_messages: AtomicU64,
+    foxglove_errors: AtomicU64,
+    foxglove_shed: AtomicU64,
+    /// Write commands queued and not yet taken by the writer.
+    pending: AtomicUsize,
     /// Why the writer stopped, if it failed.
     error: Mutex<Option<String>>,
     /// Emptied message buffers, reused so steady-state recording does not allocate.
@@ -48,6 +55,8 @@ pub struct RecorderThread {
     specs: Vec<ChannelSpec>,
     dir: PathBuf,
     pool_limit: usize,
+    /// A live write converts for Foxglove only while fewer than this many writes are queued.
+    shed_above: usize,
 }
 
 impl RecorderThread {
@@ -77,6 +86,7 @@ impl RecorderThread {
             specs: Vec::new(),
             dir: dir.to_owned(),
             pool_limit,
+            shed_above: capacity.div_ceil(2),
         })
     }
 
@@ -102,18 +112,33 @@ impl RecorderThread {
         header: &[u8],
         elements: &[u8],
     ) -> Result<(), RecorderError> {
-        let cmd = self.prepare(ch, seq, publish_time_ns, log_time_ns, header, elements)?;
+        // Behind by half the queue: write the raw message, skip its Foxglove conversion.
+        let convert = self.shared.pending.load(Ordering::Relaxed) < self.shed_above;
+        let cmd = self.prepare(
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            header,
+            elements,
+            convert,
+        )?;
         let tx = self.sender()?;
+        self.shared.pending.fetch_add(1, Ordering::Relaxed);
         match tx.try_send(cmd) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(cmd)) => {
+                self.shared.pending.fetch_sub(1, Ordering::Relaxed);
                 self.shared.queue_full_drops.fetch_add(1, Ordering::Relaxed);
                 self.recycle(cmd);
                 Err(RecorderError::QueueFull {
                     path: self.dir.clone(),
                 })
             }
-            Err(TrySendError::Disconnected(_)) => Err(self.stopped()),
+            Err(TrySendError::Disconnected(_)) => {
+                self.shared.pending.fetch_sub(1, Ordering::Relaxed);
+                Err(self.stopped())
+            }
         }
     }
 
@@ -141,8 +166,21 @@ impl RecorderThread {
         header: &[u8],
         elements: &[u8],
     ) -> Result<(), RecorderError> {
-        let cmd = self.prepare(ch, seq, publish_time_ns, log_time_ns, header, elements)?;
-        self.send_blocking(cmd)
+        let cmd = self.prepare(
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            header,
+            elements,
+            true,
+        )?;
+        self.shared.pending.fetch_add(1, Ordering::Relaxed);
+        let r = self.send_blocking(cmd);
+        if r.is_err() {
+            self.shared.pending.fetch_sub(1, Ordering::Relaxed);
+        }
+        r
     }
 
     /// Wait until everything queued so far is written and flushed to the file.
@@ -158,6 +196,9 @@ impl RecorderThread {
             messages: self.shared.messages.load(Ordering::Relaxed),
             bytes: self.shared.bytes.load(Ordering::Relaxed),
             queue_full_drops: self.shared.queue_full_drops.load(Ordering::Relaxed),
+            foxglove_messages: self.shared.foxglove_messages.load(Ordering::Relaxed),
+            foxglove_errors: self.shared.foxglove_errors.load(Ordering::Relaxed),
+            foxglove_shed: self.shared.foxglove_shed.load(Ordering::Relaxed),
         }
     }
 
@@ -177,6 +218,7 @@ impl RecorderThread {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn prepare(
         &self,
         ch: ChannelId,
@@ -185,6 +227,7 @@ impl RecorderThread {
         log_time_ns: u64,
         header: &[u8],
         elements: &[u8],
+        convert: bool,
     ) -> Result<Cmd, RecorderError> {
         // Checked here too, so the caller gets the error rather than the writer thread.
         let spec = self
@@ -217,6 +260,7 @@ impl RecorderThread {
             log_time_ns,
             header_len: header.len(),
             data,
+            convert,
         })
     }
 
@@ -299,10 +343,30 @@ fn writer_loop(
                 log_time_ns,
                 header_len,
                 data,
+                convert,
             }) => {
-                let r = rec.write_joined(ch, seq, publish_time_ns, log_time_ns, &data, header_len);
+                shared.pending.fetch_sub(1, Ordering::Relaxed);
+                let r = rec.write_joined_with(
+                    ch,
+                    seq,
+                    publish_time_ns,
+                    log_time_ns,
+                    &data,
+                    header_len,
+                    convert,
+                );
                 let len = data.len() as u64;
                 give_back(shared, data, pool_limit);
+                let stats = rec.stats();
+                shared
+                    .foxglove_messages
+                    .store(stats.foxglove_messages, Ordering::Relaxed);
+                shared
+                    .foxglove_errors
+                    .store(stats.foxglove_errors, Ordering::Relaxed);
+                shared
+                    .foxglove_shed
+                    .store(stats.foxglove_shed, Ordering::Relaxed);
                 match r {
                     Ok(()) => {
                         shared.messages.fetch_add(1, Ordering::Relaxed);

@@ -3,7 +3,9 @@
 use crate::channel::{ChannelSpec, RAW_ENCODING};
 use crate::config::{Compression, RecorderConfig};
 use crate::naming;
+use crate::viz::{Converter, VizChannel, VizMessage};
 use crate::RecorderError;
+use egoradar_types::topics::{parse_service_name, ALL_TOPICS};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{WriteOptions, Writer};
 use std::collections::BTreeMap;
@@ -41,6 +43,14 @@ pub struct RecorderStats {
     pub bytes: u64,
     /// Messages dropped because the writer thread's queue was full (`RecorderThread` only).
     pub queue_full_drops: u64,
+    /// Messages written to the Foxglove channels (not counted in `messages`).
+    pub foxglove_messages: u64,
+    /// Raw messages that could not be converted for Foxglove (each raw message was written,
+    /// and the failure is a `Log` on the Foxglove log channel).
+    pub foxglove_errors: u64,
+    /// Raw messages not converted because the writer thread was backlogged (live writes of a
+    /// `RecorderThread` only): the raw recording comes first.
+    pub foxglove_shed: u64,
 }
 
 /// Counts the bytes that reach the file and answers `stream_position` without a syscall
@@ -80,6 +90,8 @@ struct OpenFile {
     len: Arc<AtomicU64>,
     /// MCAP channel id of each `ChannelId` in this file.
     channel_ids: Vec<u16>,
+    /// MCAP channel id of each Foxglove channel, once defined in this file.
+    viz_ids: Vec<Option<u16>>,
     /// Uncompressed bytes in the open chunk.
     chunk_bytes: u64,
     first_log_time: Option<u64>,
@@ -98,6 +110,61 @@ pub struct Recorder {
     last_flush: Instant,
     scratch: Vec<u8>,
     stats: RecorderStats,
+    /// The Foxglove channels, when `cfg.foxglove` is on.
+    viz: Option<Viz>,
+}
+
+/// Where a record goes.
+#[derive(Debug, Clone, Copy)]
+enum Target {
+    Raw(ChannelId),
+    /// Index into `Viz::channels`.
+    Viz(usize),
+}
+
+/// State of the Foxglove channels: one converter per sensor, the channels defined so far.
+struct Viz {
+    converters: Vec<Converter>,
+    /// (converter, topic name) of each raw channel, by `ChannelId`; `None` for a topic that is
+    /// not `/egoradar/<sensor>/<known topic>`.
+    sources: Vec<Option<(usize, &'static str)>>,
+    /// (converter, kind) of each Foxglove channel, in definition order.
+    channels: Vec<(usize, VizChannel)>,
+    /// Next MCAP sequence number of each Foxglove channel.
+    sequence: Vec<u32>,
+    scratch: Vec<VizMessage>,
+    #[cfg(feature = "live")]
+    live: Option<crate::live::LiveServer>,
+}
+
+impl Viz {
+    fn source_of(&mut self, topic: &str) -> Option<(usize, &'static str)> {
+        let (sensor, name) = parse_service_name(topic.strip_prefix('/')?)?;
+        let name = *ALL_TOPICS.iter().find(|t| **t == name)?;
+        let ci = match self
+            .converters
+            .iter()
+            .position(|c| c.radar_frame() == sensor)
+        {
+            Some(i) => i,
+            None => {
+                self.converters.push(Converter::new(sensor));
+                self.converters.len() - 1
+            }
+        };
+        Some((ci, name))
+    }
+
+    fn channel(&mut self, ci: usize, kind: VizChannel) -> usize {
+        match self.channels.iter().position(|c| *c == (ci, kind)) {
+            Some(i) => i,
+            None => {
+                self.channels.push((ci, kind));
+                self.sequence.push(0);
+                self.channels.len() - 1
+            }
+        }
+    }
 }
 
 impl Recorder {
@@ -118,7 +185,27 @@ impl Recorder {
             last_flush: Instant::now(),
             scratch: Vec::new(),
             stats: RecorderStats::default(),
+            viz: None,
         };
+        if r.cfg.foxglove {
+            r.viz = Some(Viz {
+                converters: Vec::new(),
+                sources: Vec::new(),
+                channels: Vec::new(),
+                sequence: Vec::new(),
+                scratch: Vec::new(),
+                #[cfg(feature = "live")]
+                live: match &r.cfg.foxglove_live {
+                    Some(addr) => Some(crate::live::LiveServer::start(addr).map_err(|reason| {
+                        RecorderError::Config {
+                            field: "foxglove_live",
+                            reason,
+                        }
+                    })?),
+                    None => None,
+                },
+            });
+        }
         r.open_next()?;
         Ok(r)
     }
@@ -158,6 +245,10 @@ impl Recorder {
         // Put the definition on disk now, so a crash cannot strand later chunks without it.
         flush_file(file)?;
         self.specs.push(spec.clone());
+        if let Some(viz) = self.viz.as_mut() {
+            let source = viz.source_of(&spec.topic);
+            viz.sources.push(source);
+        }
         Ok(ChannelId((self.specs.len() - 1) as u32))
     }
 
@@ -178,7 +269,15 @@ impl Recorder {
         data.clear();
         data.extend_from_slice(header);
         data.extend_from_slice(elements);
-        let r = self.write_checked(ch, seq, publish_time_ns, log_time_ns, &data);
+        let r = self.write_checked(
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            &data,
+            header.len(),
+            true,
+        );
         self.scratch = data;
         r
     }
@@ -194,9 +293,41 @@ impl Recorder {
         data: &[u8],
         header_len: usize,
     ) -> Result<(), RecorderError> {
+        self.write_joined_with(
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            data,
+            header_len,
+            true,
+        )
+    }
+
+    /// `write_joined`, converting for Foxglove only if `convert` (the writer thread sheds
+    /// conversions when it falls behind, so the raw recording keeps up).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn write_joined_with(
+        &mut self,
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        data: &[u8],
+        header_len: usize,
+        convert: bool,
+    ) -> Result<(), RecorderError> {
         let (header, elements) = data.split_at(header_len.min(data.len()));
         self.check(ch, header, elements)?;
-        self.write_checked(ch, seq, publish_time_ns, log_time_ns, data)
+        self.write_checked(
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            data,
+            header.len(),
+            convert,
+        )
     }
 
     pub(crate) fn check(
@@ -220,6 +351,7 @@ impl Recorder {
             })
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn write_checked(
         &mut self,
         ch: ChannelId,
@@ -227,10 +359,95 @@ impl Recorder {
         publish_time_ns: u64,
         log_time_ns: u64,
         data: &[u8],
+        header_len: usize,
+        convert: bool,
+    ) -> Result<(), RecorderError> {
+        // MCAP sequences are u32: wrap-around after 4 G messages is fine for ordering hints.
+        self.put(
+            Target::Raw(ch),
+            seq as u32,
+            publish_time_ns,
+            log_time_ns,
+            data,
+            true,
+        )?;
+        self.stats.messages += 1;
+        self.stats.bytes += data.len() as u64;
+        if self.viz.is_some() {
+            if convert {
+                self.convert(ch, seq, publish_time_ns, log_time_ns, data, header_len)?;
+            } else {
+                self.stats.foxglove_shed += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// Convert a raw message (already written) for Foxglove and write the result. A message
+    /// that does not convert is counted and logged; only a failing file is an error.
+    fn convert(
+        &mut self,
+        ch: ChannelId,
+        seq: u64,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        data: &[u8],
+        header_len: usize,
+    ) -> Result<(), RecorderError> {
+        let Some(viz) = self.viz.as_mut() else {
+            return Ok(());
+        };
+        let Some(&Some((ci, topic))) = viz.sources.get(ch.index()) else {
+            return Ok(());
+        };
+        let mut out = std::mem::take(&mut viz.scratch);
+        out.clear();
+        let (header, elements) = data.split_at(header_len.min(data.len()));
+        let converter = &mut viz.converters[ci];
+        if let Err(reason) = converter.convert(topic, header, elements, &mut out) {
+            self.stats.foxglove_errors += 1;
+            let n = self.stats.foxglove_errors;
+            let raw_topic = &self.specs[ch.index()].topic;
+            if n <= 10 || n.is_power_of_two() {
+                tracing::warn!(
+                    "{raw_topic} message {seq} not converted for Foxglove ({reason}); {n} so far"
+                );
+            }
+            if let Ok(m) = converter.failure_log(publish_time_ns, raw_topic, seq, &reason) {
+                out.push(m);
+            }
+        }
+        let mut result = Ok(());
+        for m in &out {
+            let Some(viz) = self.viz.as_mut() else { break };
+            let idx = viz.channel(ci, m.channel);
+            result = self.put(Target::Viz(idx), 0, m.stamp_ns, log_time_ns, &m.data, true);
+            if result.is_err() {
+                break;
+            }
+            self.stats.foxglove_messages += 1;
+        }
+        if let Some(viz) = self.viz.as_mut() {
+            viz.scratch = out;
+        }
+        result
+    }
+
+    /// Write one record: rotate first if it would pass a split limit (unless it is a
+    /// `latched` repeat at the start of a new file), define a Foxglove channel in this file on
+    /// its first message, and close the chunk when it is full or the flush interval passed.
+    fn put(
+        &mut self,
+        target: Target,
+        sequence: u32,
+        publish_time_ns: u64,
+        log_time_ns: u64,
+        data: &[u8],
+        counts: bool,
     ) -> Result<(), RecorderError> {
         let record = data.len() as u64 + MESSAGE_RECORD_OVERHEAD;
-        if self.should_rotate(record, log_time_ns) {
-            self.rotate()?;
+        if counts && self.should_rotate(record, log_time_ns) {
+            self.rotate(log_time_ns)?;
         }
         let interval = self.cfg.flush_interval();
         let chunk_size = self.cfg.chunk_size_bytes;
@@ -241,10 +458,42 @@ impl Recorder {
                 path: self.dir.clone(),
                 reason: "no open file".into(),
             })?;
+        let (channel_id, sequence) = match target {
+            Target::Raw(ch) => (file.channel_ids[ch.index()], sequence),
+            Target::Viz(idx) => {
+                let viz = self
+                    .viz
+                    .as_mut()
+                    .ok_or_else(|| RecorderError::WriterStopped {
+                        path: file.path.clone(),
+                        reason: "Foxglove channels are off".into(),
+                    })?;
+                if file.viz_ids.len() <= idx {
+                    file.viz_ids.resize(idx + 1, None);
+                }
+                let (ci, kind) = viz.channels[idx];
+                let id = match file.viz_ids[idx] {
+                    Some(id) => id,
+                    None => {
+                        let sensor = viz.converters[ci].radar_frame();
+                        let id = define_viz_channel(file, sensor, kind)?;
+                        file.viz_ids[idx] = Some(id);
+                        id
+                    }
+                };
+                let seq = viz.sequence[idx];
+                viz.sequence[idx] = seq.wrapping_add(1);
+                #[cfg(feature = "live")]
+                if let Some(live) = viz.live.as_mut() {
+                    let sensor = viz.converters[ci].radar_frame();
+                    live.log(idx, sensor, kind, data, log_time_ns);
+                }
+                (id, seq)
+            }
+        };
         let header = MessageHeader {
-            channel_id: file.channel_ids[ch.index()],
-            // MCAP sequences are u32: wrap-around after 4 G messages is fine for ordering hints.
-            sequence: seq as u32,
+            channel_id,
+            sequence,
             log_time: log_time_ns,
             publish_time: publish_time_ns,
         };
@@ -252,10 +501,10 @@ impl Recorder {
             .write_to_known_channel(&header, data)
             .map_err(|e| RecorderError::mcap(&file.path, e))?;
         file.chunk_bytes += record;
-        file.messages += 1;
-        file.first_log_time.get_or_insert(log_time_ns);
-        self.stats.messages += 1;
-        self.stats.bytes += data.len() as u64;
+        if counts {
+            file.messages += 1;
+            file.first_log_time.get_or_insert(log_time_ns);
+        }
         if file.chunk_bytes >= chunk_size || self.last_flush.elapsed() >= interval {
             flush_file(file)?;
             self.last_flush = Instant::now();
@@ -330,13 +579,27 @@ impl Recorder {
         by_size || by_time
     }
 
-    fn rotate(&mut self) -> Result<(), RecorderError> {
+    fn rotate(&mut self, log_time_ns: u64) -> Result<(), RecorderError> {
         // Close first, so the next free number is past the file just closed.
         if let Some(file) = self.current.take() {
             tracing::info!(path = %file.path.display(), messages = file.messages, "closing split file");
             close_file(file)?;
         }
-        self.open_next()
+        self.open_next()?;
+        // Each file stands alone in Foxglove: repeat what was latched (the radar mount).
+        let mut latched = Vec::new();
+        if let Some(viz) = self.viz.as_mut() {
+            for ci in 0..viz.converters.len() {
+                for m in viz.converters[ci].latched().to_vec() {
+                    latched.push((viz.channel(ci, m.channel), m));
+                }
+            }
+        }
+        for (idx, m) in latched {
+            self.put(Target::Viz(idx), 0, m.stamp_ns, log_time_ns, &m.data, false)?;
+            self.stats.foxglove_messages += 1;
+        }
+        Ok(())
     }
 
     fn open_next(&mut self) -> Result<(), RecorderError> {
@@ -379,6 +642,7 @@ impl Recorder {
             writer,
             len,
             channel_ids: Vec::with_capacity(self.specs.len()),
+            viz_ids: Vec::new(),
             chunk_bytes: 0,
             first_log_time: None,
             messages: 0,
@@ -434,6 +698,28 @@ fn define_channel(file: &mut OpenFile, spec: &ChannelSpec) -> Result<u16, Record
         .map_err(err)?;
     file.writer
         .add_channel(schema, &spec.topic, RAW_ENCODING, &spec.channel_metadata())
+        .map_err(|e| RecorderError::mcap(&file.path, e))
+}
+
+/// Define a Foxglove channel (its well-known protobuf schema) in `file`.
+fn define_viz_channel(
+    file: &mut OpenFile,
+    sensor: &str,
+    kind: VizChannel,
+) -> Result<u16, RecorderError> {
+    let topic = kind.topic(sensor);
+    let schema = kind.schema().ok_or_else(|| RecorderError::BadChannel {
+        path: file.path.clone(),
+        topic: topic.clone(),
+        reason: "the foxglove crate has no schema for it".into(),
+    })?;
+    let err = |e| RecorderError::mcap(&file.path, e);
+    let schema_id = file
+        .writer
+        .add_schema(&schema.name, &schema.encoding, &schema.data)
+        .map_err(err)?;
+    file.writer
+        .add_channel(schema_id, &topic, "protobuf", &kind.metadata(sensor))
         .map_err(|e| RecorderError::mcap(&file.path, e))
 }
 

@@ -184,9 +184,13 @@ fn assert_same(got: &[RecordedMessage], sent: &[Sent]) {
     }
 }
 
+/// These tests cover the raw layer (bytes, chunks, rotation, truncation) and count every
+/// message of a file, so they record the raw channels only; tests/foxglove.rs records both
+/// and checks that the raw channels are the same with the Foxglove channels beside them.
 fn small_cfg() -> RecorderConfig {
     RecorderConfig {
         chunk_size_bytes: 64 * 1024,
+        foxglove: false,
         ..Default::default()
     }
 }
@@ -300,7 +304,7 @@ fn rotation_by_size_loses_and_duplicates_nothing() {
         compression: Compression::Lz4,
         chunk_size_bytes: 48 * 1024,
         split_size_bytes: Some(limit),
-        ..Default::default()
+        ..small_cfg()
     };
     let files = record(dir.path(), cfg, &sent);
     assert!(files.len() >= 5, "{} files", files.len());
@@ -436,7 +440,7 @@ fn a_writer_that_never_finishes_keeps_its_flushed_chunks() {
     let cfg = RecorderConfig {
         chunk_size_bytes: 1 << 24,
         flush_interval_s: 3600.0,
-        ..Default::default()
+        ..small_cfg()
     };
     let mut r = Recorder::create(dir.path(), cfg, run_metadata()).unwrap();
     let ids: BTreeMap<String, ChannelId> = specs()
