@@ -4,6 +4,7 @@
 mod eval_cmd;
 mod export_cmd;
 mod launch_cmd;
+mod plot_cmd;
 mod posegraph_cmd;
 mod services;
 mod topics_cmd;
@@ -86,6 +87,8 @@ enum Command {
         #[arg(long)]
         domain: Option<String>,
     },
+    /// One figure of a recorded run: trajectory and radar map, a range-azimuth map, the error.
+    Plot(plot_cmd::PlotArgs),
     /// Write a simulated run of a launch file as a TI DCA1000 capture (adc_data.bin, the
     /// mmWave SDK .cfg, radar.toml, groundtruth.tum) for launch/dca1000-file.toml.
     ExportDca1000(export_cmd::ExportArgs),
@@ -197,6 +200,7 @@ fn run(cli: Cli) -> Result<()> {
             plots,
             t_max_diff,
         } => eval_cmd::eval(&gt, &est, json, plots.as_deref(), t_max_diff),
+        Command::Plot(args) => plot_cmd::plot(&args),
         Command::ExportDca1000(args) => export_cmd::export(&args),
         Command::Posegraph {
             command:

@@ -16,6 +16,7 @@
 pub mod associate;
 pub mod metrics;
 pub mod plot;
+pub mod recording_plot;
 
 pub use associate::associate;
 pub use metrics::{
@@ -25,6 +26,9 @@ pub use metrics::{
 pub use plot::{
     font_available, plot_errors, plot_errors_with, plot_trajectory, plot_trajectory_with, PlotInfo,
     PlotStyle, TextMode,
+};
+pub use recording_plot::{
+    plot_recording, RecordingData, RecordingPlotError, RecordingPlotInfo, RecordingPlotOptions,
 };
 
 use std::path::{Path, PathBuf};

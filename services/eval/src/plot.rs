@@ -5,6 +5,8 @@
 
 use crate::metrics::{EvalError, FrameError};
 use egoradar_types::TumPose;
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::OnceLock;
@@ -41,7 +43,7 @@ pub struct PlotInfo {
     pub text_rendered: bool,
 }
 
-const FONT_FAMILY: &str = "sans-serif";
+pub(crate) const FONT_FAMILY: &str = "sans-serif";
 
 /// Common places of a plain sans font on Linux and macOS.
 const FONT_CANDIDATES: &[&str] = &[
@@ -101,7 +103,7 @@ fn find_ttf(dir: &Path, depth: u32) -> Vec<std::path::PathBuf> {
     out
 }
 
-fn plot_err(path: &Path, e: impl std::fmt::Display) -> EvalError {
+pub(crate) fn plot_err(path: &Path, e: impl std::fmt::Display) -> EvalError {
     EvalError::Plot {
         path: path.display().to_string(),
         reason: e.to_string(),
@@ -109,7 +111,7 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> EvalError {
 }
 
 /// Padded ranges with equal metres per pixel on both axes, so shapes are not distorted.
-fn equal_aspect(
+pub(crate) fn equal_aspect(
     xs: impl Iterator<Item = f64> + Clone,
     ys: impl Iterator<Item = f64> + Clone,
     px_w: f64,
@@ -135,6 +137,146 @@ fn equal_aspect(
     ((x0, x1), (y0, y1))
 }
 
+pub(crate) type Area<'b> = DrawingArea<BitMapBackend<'b>, Shift>;
+
+/// Draw a `w` × `h` PNG with `draw` (on a white area) and write it to `path`. The image is
+/// encoded with the PNG encoder's best compression and adaptive filtering: plotters saves
+/// with the fastest, which makes plots several times larger.
+pub(crate) fn render_png<R, E: From<EvalError>>(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&Area<'_>) -> Result<R, E>,
+) -> Result<R, E> {
+    let mut buf = vec![255u8; w as usize * h as usize * 3];
+    let out = {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        let out = draw(&root)?;
+        root.present().map_err(|e| plot_err(path, e))?;
+        out
+    };
+    let file = std::fs::File::create(path).map_err(|e| EvalError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })?;
+    let encoder = image::codecs::png::PngEncoder::new_with_quality(
+        std::io::BufWriter::new(file),
+        image::codecs::png::CompressionType::Best,
+        image::codecs::png::FilterType::Adaptive,
+    );
+    image::ImageEncoder::write_image(encoder, &buf, w, h, image::ColorType::Rgb8)
+        .map_err(|e| plot_err(path, e))?;
+    Ok(out)
+}
+
+pub(crate) type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// What one chart shows around its data: caption, axis descriptions, label areas.
+pub(crate) struct Axes<'s> {
+    pub title: &'s str,
+    pub x_desc: &'s str,
+    pub y_desc: &'s str,
+    /// Height of the x label area and width of the y label area, px (when text is drawn).
+    pub x_label_px: u32,
+    pub y_label_px: u32,
+    pub margin_px: u32,
+    /// Tick labels (default: plotters' own).
+    pub x_format: Option<&'s dyn Fn(&f64) -> String>,
+    pub y_format: Option<&'s dyn Fn(&f64) -> String>,
+}
+
+impl<'s> Axes<'s> {
+    pub fn new(title: &'s str, x_desc: &'s str, y_desc: &'s str) -> Self {
+        Self {
+            title,
+            x_desc,
+            y_desc,
+            x_label_px: 50,
+            y_label_px: 70,
+            margin_px: 20,
+            x_format: None,
+            y_format: None,
+        }
+    }
+}
+
+/// A tick label without trailing zeros: `10`, `2.5`, `0.125`.
+pub(crate) fn tick(v: &f64) -> String {
+    let t = format!("{:.3}", v + 0.0);
+    let t = t.trim_end_matches('0').trim_end_matches('.');
+    if t == "-0" {
+        "0".into()
+    } else {
+        t.into()
+    }
+}
+
+/// A chart on `area` with the common look of every egoradar plot: margins, caption, light
+/// grid, axis descriptions and tick labels when `text`, none of them otherwise.
+pub(crate) fn chart_on<'a, 'b>(
+    path: &Path,
+    area: &'a Area<'b>,
+    axes: &Axes<'_>,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    text: bool,
+) -> Result<Chart<'a, 'b>, EvalError> {
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin(axes.margin_px)
+        .x_label_area_size(if text { axes.x_label_px } else { 0 })
+        .y_label_area_size(if text { axes.y_label_px } else { 0 });
+    if text && !axes.title.is_empty() {
+        builder.caption(axes.title, (FONT_FAMILY, 26));
+    }
+    let mut chart = builder
+        .build_cartesian_2d(x, y)
+        .map_err(|e| plot_err(path, e))?;
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(RGBColor(235, 235, 235));
+    if text {
+        mesh.x_desc(axes.x_desc)
+            .y_desc(axes.y_desc)
+            .label_style((FONT_FAMILY, 16));
+        if let Some(f) = axes.x_format {
+            mesh.x_label_formatter(f);
+        }
+        if let Some(f) = axes.y_format {
+            mesh.y_label_formatter(f);
+        }
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(|e| plot_err(path, e))?;
+    Ok(chart)
+}
+
+/// The legend of the labelled series, boxed, when text is drawn.
+pub(crate) fn legend<'a, 'b: 'a>(
+    path: &Path,
+    chart: &mut Chart<'a, 'b>,
+    position: SeriesLabelPosition,
+    text: bool,
+) -> Result<(), EvalError> {
+    if !text {
+        return Ok(());
+    }
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT_FAMILY, 16))
+        .draw()
+        .map_err(|e| plot_err(path, e))
+}
+
+/// Whether `style` asks for text and a font is there.
+pub(crate) fn text_on(style: &PlotStyle) -> bool {
+    style.text == TextMode::Auto && font_available()
+}
+
 /// The estimated trajectory (red) over the ground truth (black), x forward / y left in `odom`.
 pub fn plot_trajectory(
     path: &Path,
@@ -152,10 +294,25 @@ pub fn plot_trajectory_with(
     title: &str,
     style: &PlotStyle,
 ) -> Result<PlotInfo, EvalError> {
-    let text = style.text == TextMode::Auto && font_available();
+    let text = text_on(style);
     let (w, h) = (style.width.max(200), style.height.max(200));
-    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    render_png(path, (w, h), |root| {
+        draw_trajectory(path, root, gt, est, title, text)
+    })?;
+    Ok(PlotInfo {
+        text_rendered: text,
+    })
+}
+
+fn draw_trajectory(
+    path: &Path,
+    root: &Area<'_>,
+    gt: &[TumPose],
+    est: &[TumPose],
+    title: &str,
+    text: bool,
+) -> Result<(), EvalError> {
+    let (w, h) = root.dim_in_pixel();
     let (margin, label_area) = if text { (20, 60) } else { (20, 0) };
     let caption_px = if text { 40.0 } else { 0.0 };
     let all = gt.iter().chain(est);
@@ -187,31 +344,21 @@ pub fn plot_trajectory_with(
         (x0, x1) = stretch(dx0, dx1);
         stretched = true;
     }
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(margin)
-        .x_label_area_size(label_area)
-        .y_label_area_size(label_area);
-    if text {
-        builder.caption(title, (FONT_FAMILY, 26));
-    }
-    let mut chart = builder
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| plot_err(path, e))?;
-    let mut mesh = chart.configure_mesh();
-    mesh.light_line_style(RGBColor(235, 235, 235));
-    if text {
-        mesh.x_desc(if stretched {
-            "x [m] (axes not to scale)"
-        } else {
-            "x [m]"
-        })
-        .y_desc("y [m]")
-        .label_style((FONT_FAMILY, 16));
-    } else {
-        mesh.x_labels(0).y_labels(0);
-    }
-    mesh.draw().map_err(|e| plot_err(path, e))?;
+    let axes = Axes {
+        x_label_px: label_area,
+        y_label_px: label_area,
+        margin_px: margin,
+        ..Axes::new(
+            title,
+            if stretched {
+                "x [m] (axes not to scale)"
+            } else {
+                "x [m]"
+            },
+            "y [m]",
+        )
+    };
+    let mut chart = chart_on(path, root, &axes, x0..x1, y0..y1, text)?;
 
     let gt_style = ShapeStyle::from(&BLACK).stroke_width(2);
     let gt_series = chart
@@ -240,20 +387,7 @@ pub fn plot_trajectory_with(
             red.mix(0.5),
         ))
         .map_err(|e| plot_err(path, e))?;
-    if text {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT_FAMILY, 16))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-    }
-    root.present().map_err(|e| plot_err(path, e))?;
-    Ok(PlotInfo {
-        text_rendered: text,
-    })
+    legend(path, &mut chart, SeriesLabelPosition::UpperLeft, text)
 }
 
 /// The absolute position error at each time step (red points), and after alignment (blue).
@@ -267,10 +401,24 @@ pub fn plot_errors_with(
     title: &str,
     style: &PlotStyle,
 ) -> Result<PlotInfo, EvalError> {
-    let text = style.text == TextMode::Auto && font_available();
+    let text = text_on(style);
     let (w, h) = (style.width.max(200), style.height.max(200));
-    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    render_png(path, (w, h), |root| {
+        draw_errors(path, root, errors, title, text)
+    })?;
+    Ok(PlotInfo {
+        text_rendered: text,
+    })
+}
+
+/// The error chart of [`plot_errors_with`] on any area (also a panel of the recording plot).
+pub(crate) fn draw_errors(
+    path: &Path,
+    area: &Area<'_>,
+    errors: &[FrameError],
+    title: &str,
+    text: bool,
+) -> Result<(), EvalError> {
     let t1 = errors
         .iter()
         .map(|e| e.t_s)
@@ -285,27 +433,8 @@ pub fn plot_errors_with(
         .fold(0.0, f64::max)
         .max(1e-4)
         * 1.1;
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(20)
-        .x_label_area_size(if text { 50 } else { 0 })
-        .y_label_area_size(if text { 70 } else { 0 });
-    if text {
-        builder.caption(title, (FONT_FAMILY, 26));
-    }
-    let mut chart = builder
-        .build_cartesian_2d(0.0..t1, 0.0..e1)
-        .map_err(|e| plot_err(path, e))?;
-    let mut mesh = chart.configure_mesh();
-    mesh.light_line_style(RGBColor(235, 235, 235));
-    if text {
-        mesh.x_desc("time [s]")
-            .y_desc("absolute error [m]")
-            .label_style((FONT_FAMILY, 16));
-    } else {
-        mesh.x_labels(0).y_labels(0);
-    }
-    mesh.draw().map_err(|e| plot_err(path, e))?;
+    let axes = Axes::new(title, "time [s]", "absolute error [m]");
+    let mut chart = chart_on(path, area, &axes, 0.0..t1, 0.0..e1, text)?;
     let red = RGBColor(220, 30, 30);
     let s = chart
         .draw_series(
@@ -333,18 +462,5 @@ pub fn plot_errors_with(
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue));
         }
     }
-    if text {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT_FAMILY, 16))
-            .draw()
-            .map_err(|e| plot_err(path, e))?;
-    }
-    root.present().map_err(|e| plot_err(path, e))?;
-    Ok(PlotInfo {
-        text_rendered: text,
-    })
+    legend(path, &mut chart, SeriesLabelPosition::UpperLeft, text)
 }
