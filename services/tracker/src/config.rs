@@ -123,6 +123,13 @@ pub struct TrackerConfig {
     /// Sensor position in `base_link` (lines of sight start here), m.
     pub sensor_x_m: f64,
     pub sensor_y_m: f64,
+    /// Rotate every track's position by the platform's yaw change (from the ego-motion) after
+    /// the constant-velocity prediction. A static point seen from a turning platform moves on an
+    /// arc, which a constant-velocity model in `base_link` follows only with a large process
+    /// noise (a drone turning at 20 °/s sweeps a shelf 5 m away sideways by 1.7 m/s); rotated
+    /// explicitly, a static point's velocity state is minus the platform's translation velocity
+    /// in `base_link`, which stays constant through the turn.
+    pub ego_rotation: bool,
     pub doppler: DopplerConfig,
 }
 
@@ -153,6 +160,7 @@ impl Default for TrackerConfig {
             range_rate_update: true,
             sensor_x_m: 0.0,
             sensor_y_m: 0.0,
+            ego_rotation: true,
             doppler: DopplerConfig::default(),
         }
     }

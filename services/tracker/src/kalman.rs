@@ -61,6 +61,20 @@ impl Cv {
         self.p = f * self.p * f.transpose() + qm;
     }
 
+    /// Rotate the position (and its covariance) by `angle` about the origin: the frame the
+    /// track lives in turned by `-angle`. The velocity is left as it is: for a static point it
+    /// is minus the platform's own velocity in `base_link`, which the turn does not change.
+    pub fn rotate_position(&mut self, angle: f64) {
+        let (s, c) = angle.sin_cos();
+        let mut t = Matrix4::identity();
+        t[(0, 0)] = c;
+        t[(0, 1)] = -s;
+        t[(1, 0)] = s;
+        t[(1, 1)] = c;
+        self.x = t * self.x;
+        self.p = t * self.p * t.transpose();
+    }
+
     /// Measurement update with position `z` of covariance `r` (Joseph form, so P stays
     /// symmetric positive). Returns false, leaving the state untouched, if S is singular
     /// or the result is not finite.

@@ -200,8 +200,17 @@ impl Tracker {
         }
         self.last_stamp_ns = Some(stamp_ns);
         if dt > 0.0 {
+            // The platform moved (the constant-velocity part) and turned by ω·dt: static
+            // points turned by −ω·dt about it.
+            let turn = match ego {
+                Some(e) if self.cfg.ego_rotation => -e.yaw_rate_rps * dt,
+                _ => 0.0,
+            };
             for t in &mut self.tracks {
                 t.kf.predict(dt, self.cfg.accel_sigma_mps2);
+                if turn != 0.0 {
+                    t.kf.rotate_position(turn);
+                }
             }
         }
 
@@ -281,13 +290,29 @@ impl Tracker {
                 Some(di) => {
                     let m = self.meas[*di];
                     assigned[*di] = true;
+                    // A turn adds (ω y, −ω x) to a static point's relative velocity, which a
+                    // translation-only velocity state lacks; seen from a sensor off the
+                    // origin it has a line-of-sight part.
+                    let rotation_range_rate = match ego {
+                        Some(e) if self.cfg.ego_rotation => {
+                            let (dx, dy) =
+                                (m.z.x - self.cfg.sensor_x_m, m.z.y - self.cfg.sensor_y_m);
+                            let rho = dx.hypot(dy);
+                            if rho > 1e-3 {
+                                e.yaw_rate_rps * (m.z.y * dx - m.z.x * dy) / rho
+                            } else {
+                                0.0
+                            }
+                        }
+                        _ => 0.0,
+                    };
                     let updated = match m.range_rate {
                         Some((vr, var)) if self.cfg.range_rate_update => {
                             t.kf.update_with_range_rate(
                                 &m.z,
                                 &m.r,
                                 &RangeRate {
-                                    value_mps: vr,
+                                    value_mps: vr - rotation_range_rate,
                                     variance: var,
                                     sensor: [self.cfg.sensor_x_m, self.cfg.sensor_y_m],
                                     unambiguous_mps: self.cfg.doppler.unambiguous_velocity_mps,
@@ -352,6 +377,12 @@ impl Tracker {
                 continue;
             }
             let (v0, sv) = match ego {
+                // With the turn applied explicitly, the velocity state is the translation
+                // part only.
+                Some(e) if self.cfg.ego_rotation => (
+                    [-e.vx_mps, -e.vy_mps],
+                    self.cfg.initial_static_velocity_sigma_mps,
+                ),
                 Some(e) => (
                     e.static_point_velocity([m.z.x, m.z.y]),
                     self.cfg.initial_static_velocity_sigma_mps,

@@ -327,3 +327,73 @@ fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
     }
     assert_eq!(confirmed(tr.all_tracks()).len(), 6);
 }
+
+/// A drone turning at 20 °/s while flying 1 m/s past six posts: the posts sweep across the
+/// field of view on arcs. (Returns the fewest posts confirmed over the last 30 frames and the
+/// largest error of a confirmed track against its post.)
+fn turning_run(ego_rotation: bool) -> (usize, f64) {
+    let posts = [
+        [4.0, 1.0],
+        [5.0, -1.5],
+        [6.0, 0.5],
+        [3.5, -0.5],
+        [7.0, 2.0],
+        [4.5, 2.5],
+    ];
+    let mut tr = Tracker::new(TrackerConfig {
+        ego_rotation,
+        snr_scaling: false,
+        ..TrackerConfig::default()
+    })
+    .unwrap();
+    let ego = EgoMotion {
+        vx_mps: 1.0,
+        vy_mps: 0.0,
+        yaw_rate_rps: 20f64.to_radians(),
+    };
+    let (mut fewest, mut worst) = (usize::MAX, 0.0f64);
+    for k in 0..20u64 {
+        // Platform pose at frame k (unicycle), then the posts in its base_link.
+        let t = k as f64 * 0.1;
+        let yaw = ego.yaw_rate_rps * t;
+        let r = ego.vx_mps / ego.yaw_rate_rps;
+        let (px, py) = (r * yaw.sin(), r * (1.0 - yaw.cos()));
+        let (s, c) = yaw.sin_cos();
+        let dets: Vec<Detection> = posts
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p[0] - px, p[1] - py);
+                let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
+                det(x, y, static_vr(x, y, &ego))
+            })
+            .filter(|d| d.azimuth_rad.abs() < 1.0)
+            .collect();
+        let out = confirmed(tr.update(k * DT_NS, &dets, Some(ego)).unwrap());
+        if k >= 8 {
+            fewest = fewest.min(out.len());
+            for tk in &out {
+                let e = dets
+                    .iter()
+                    .map(|d| (d.x_m - tk.x_m).hypot(d.y_m - tk.y_m) as f64)
+                    .fold(f64::INFINITY, f64::min);
+                worst = worst.max(e);
+            }
+        }
+    }
+    (fewest, worst)
+}
+
+#[test]
+fn tracks_follow_static_points_through_a_turn_when_rotated_by_the_ego_motion() {
+    let (kept, err) = turning_run(true);
+    let (kept_cv, err_cv) = turning_run(false);
+    eprintln!(
+        "rotated: {kept} posts, worst {err:.3} m; plain CV: {kept_cv} posts, worst {err_cv:.3} m"
+    );
+    assert!(kept >= 3, "only {kept} posts kept through the turn");
+    assert!(err < 0.05, "worst track error {err} m");
+    assert!(
+        err < err_cv,
+        "rotation made no difference: {err} vs {err_cv}"
+    );
+}
