@@ -169,7 +169,18 @@ pub struct GridSearchConfig {
     /// fraction of the contrast below the best, makes the step ambiguous.
     pub ambiguity_margin: f64,
     pub ambiguity_separation_steps: usize,
+    /// The radar's element azimuth beamwidth (`RadarConfig::element_beamwidth_az_deg`): the
+    /// map is divided by the two-way element power pattern `cos^(2q)(θ)` (−3 dB per element
+    /// at half this width, the simulator's model) before it is correlated, floored at
+    /// [`MAX_GAIN_COMPENSATION_DB`]. The pattern is fixed in the radar frame, so left in the
+    /// map it matches itself best at zero rotation and pulls every turn towards zero (about
+    /// 2.5 % with the IWR1443's 120° elements). `None`: no compensation.
+    pub element_beamwidth_az_deg: Option<f64>,
 }
+
+/// Most gain a compensated cell gets (near ±90° the pattern goes to zero, and what is left
+/// there is noise).
+pub const MAX_GAIN_COMPENSATION_DB: f64 = 10.0;
 
 impl Default for GridSearchConfig {
     fn default() -> Self {
@@ -189,6 +200,7 @@ impl Default for GridSearchConfig {
             min_contrast: 0.1,
             ambiguity_margin: 0.1,
             ambiguity_separation_steps: 2,
+            element_beamwidth_az_deg: None,
         }
     }
 }
@@ -255,6 +267,14 @@ impl GridSearchConfig {
                 "min_contrast",
                 "must be finite and not negative",
             ));
+        }
+        if let Some(bw) = self.element_beamwidth_az_deg {
+            if !(bw > 0.0 && bw < 180.0) {
+                return Err(GridConfigError::new(
+                    "element_beamwidth_az_deg",
+                    format!("must be in (0, 180) degrees, got {bw}"),
+                ));
+            }
         }
         if !unit(self.ambiguity_margin) {
             return Err(GridConfigError::new(
@@ -446,6 +466,8 @@ pub struct Scan {
     stride: usize,
     non_finite: usize,
     scratch: Vec<f32>,
+    /// Per azimuth bin, the inverse element gain applied to the power.
+    inv_gain: Vec<f32>,
 }
 
 impl Scan {
@@ -465,6 +487,7 @@ impl Scan {
             stride: 0,
             non_finite: 0,
             scratch: Vec::new(),
+            inv_gain: Vec::new(),
         };
         s.load(geometry, stamp_ns, power, mount, cfg)?;
         Ok(s)
@@ -547,11 +570,18 @@ impl Scan {
                 Intensity::Linear => p,
             }
         };
+        // The inverse two-way element pattern per azimuth bin (1 without compensation).
+        self.inv_gain.clear();
+        self.inv_gain
+            .extend((0..na).map(|a| match cfg.element_beamwidth_az_deg {
+                Some(bw) => inverse_element_gain(geometry.angle_of_bin(a as f64), bw) as f32,
+                None => 1.0,
+            }));
         let stride = self.stride;
         let grid = &mut self.grid;
         for (row, out) in power.chunks_exact(na).zip(grid.chunks_exact_mut(stride)) {
-            for (o, &p) in out.iter_mut().zip(row) {
-                *o = map(p);
+            for ((o, &p), &ig) in out.iter_mut().zip(row).zip(&self.inv_gain) {
+                *o = map(p * ig);
             }
             out[na] = out[na - 1];
         }
@@ -625,6 +655,18 @@ impl Scan {
         let ab = self.geometry.bin_of_angle(azimuth_rad)?;
         self.sample_bins(rb, ab)
     }
+}
+
+/// `1 / cos^(2q)(θ)`, the inverse two-way power pattern of elements that are −3 dB at half
+/// `beamwidth_deg` (`cos^q(half) = 1/2`), at most [`MAX_GAIN_COMPENSATION_DB`].
+fn inverse_element_gain(azimuth_rad: f64, beamwidth_deg: f64) -> f64 {
+    let q = 0.5f64.ln() / (0.5 * beamwidth_deg).to_radians().cos().ln();
+    let cap = 10f64.powf(MAX_GAIN_COMPENSATION_DB / 10.0);
+    let c = azimuth_rad.cos();
+    if c <= 0.0 {
+        return cap;
+    }
+    c.powf(-2.0 * q).min(cap)
 }
 
 fn db(p: f32) -> f32 {
@@ -1870,10 +1912,29 @@ pub mod synthetic {
             seed: u64,
             out: &mut Vec<f32>,
         ) {
+            self.render_with_gain(g, mount, pose, seed, 0.0, out)
+        }
+
+        /// [`Scene::render`] through an antenna whose two-way power gain is `cos^q(θ)` at
+        /// azimuth θ (a radar's element pattern: fixed in the radar frame, so it does not
+        /// move with the scene when the platform turns). `q = 0` is [`Scene::render`].
+        pub fn render_with_gain(
+            &self,
+            g: &ScanGeometry,
+            mount: Se2,
+            pose: Se2,
+            seed: u64,
+            gain_cos_power: f64,
+            out: &mut Vec<f32>,
+        ) {
             let (nr, na, psf) = (g.n_range, g.n_azimuth, self.psf);
             out.clear();
             out.resize(nr * na, 0.0);
             let az: Vec<f64> = (0..na).map(|a| g.angle_of_bin(a as f64)).collect();
+            let gain: Vec<f64> = az
+                .iter()
+                .map(|a| a.cos().max(0.0).powf(gain_cos_power))
+                .collect();
             for b in &self.blobs {
                 let (r, th) = in_radar(mount, pose, b);
                 if th.abs() > std::f64::consts::FRAC_PI_2 || r < g.range_bin_m {
@@ -1886,10 +1947,10 @@ pub mod synthetic {
                     let dr = (ri as f64 * g.range_bin_m - r) / psf.range_sigma_m;
                     let wr = (-0.5 * dr * dr).exp();
                     let row = &mut out[ri as usize * na..(ri as usize + 1) * na];
-                    for (v, &a) in row.iter_mut().zip(&az) {
+                    for ((v, &a), &ga) in row.iter_mut().zip(&az).zip(&gain) {
                         let da = (a - th) / psf.azimuth_sigma_rad;
                         if da.abs() < 5.0 {
-                            *v += (amp * wr * (-0.5 * da * da).exp()) as f32;
+                            *v += (amp * ga * wr * (-0.5 * da * da).exp()) as f32;
                         }
                     }
                 }
@@ -1988,6 +2049,90 @@ mod tests {
             }
         }
         assert!((c - j * cov * j.transpose()).norm() < 1e-10);
+    }
+
+    /// Mean ratio of estimated to true yaw over pure rotations of 3–7° (either way) of
+    /// random scenes rendered through a two-way `cos^q` element pattern, and the RMS yaw
+    /// error, degrees.
+    fn turn_ratio(q: f64, cfg: &GridSearchConfig, scenes: u64) -> (f64, f64) {
+        use super::synthetic::{Blob, Psf, Scene};
+        let g = ScanGeometry::new(
+            256,
+            181,
+            0.078,
+            AzimuthGrid::UniformAngle {
+                first_rad: -90f64.to_radians(),
+                step_rad: 1f64.to_radians(),
+            },
+        )
+        .unwrap();
+        let mut m = GridMatcher::new(cfg.clone()).unwrap();
+        let mut s = 12345u64;
+        let mut rnd = |lo: f64, hi: f64| {
+            s = s
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            lo + (hi - lo) * ((s >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let (mut ratio, mut sq, mut n) = (0.0, 0.0, 0);
+        for k in 0..scenes {
+            let scene = Scene {
+                blobs: (0..60)
+                    .map(|_| Blob {
+                        x_m: rnd(1.5, 16.0),
+                        y_m: rnd(-12.0, 12.0),
+                        power: 10f64.powf(rnd(4.0, 6.5)),
+                    })
+                    .collect(),
+                psf: Psf {
+                    range_sigma_m: 0.09,
+                    azimuth_sigma_rad: 2.5f64.to_radians(),
+                },
+                noise_power: 1.0,
+            };
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            let yaw = sign * rnd(3.0, 7.0).to_radians();
+            let mut p = Vec::new();
+            scene.render_with_gain(&g, Se2::IDENTITY, Se2::IDENTITY, 2 * k, q, &mut p);
+            let prev = Scan::from_power(g, 0, &p, Se2::IDENTITY, cfg).unwrap();
+            let turned = Se2::new(0.0, 0.0, yaw);
+            scene.render_with_gain(&g, Se2::IDENTITY, turned, 2 * k + 1, q, &mut p);
+            let curr = Scan::from_power(g, 1, &p, Se2::IDENTITY, cfg).unwrap();
+            let kps = scene.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
+            let r = m.match_scans(&prev, &kps, &curr, Se2::IDENTITY);
+            assert!(r.is_valid(), "{r:?}");
+            ratio += r.step.yaw / yaw;
+            sq += (r.step.yaw - yaw).to_degrees().powi(2);
+            n += 1;
+        }
+        (ratio / n as f64, (sq / n as f64).sqrt())
+    }
+
+    #[test]
+    fn the_element_pattern_shrinks_turns_and_its_compensation_undoes_most_of_it() {
+        // The IWR1443's 120° elements: two-way power cos²θ, fixed in the radar frame.
+        let plain = GridSearchConfig::default();
+        let compensated = GridSearchConfig {
+            element_beamwidth_az_deg: Some(120.0),
+            ..Default::default()
+        };
+        let (flat, flat_rms) = turn_ratio(0.0, &plain, 32);
+        let (shrunk, shrunk_rms) = turn_ratio(2.0, &plain, 32);
+        let (fixed, fixed_rms) = turn_ratio(2.0, &compensated, 32);
+        println!(
+            "estimated / true turn: no pattern {flat:.4} (rms {flat_rms:.3}°), cos² pattern {shrunk:.4} ({shrunk_rms:.3}°), compensated {fixed:.4} ({fixed_rms:.3}°)"
+        );
+        // The pattern pulls turns towards zero by percents.
+        assert!(flat - shrunk > 0.015, "{flat} {shrunk}");
+        // Compensating it gives back at least half of that.
+        assert!(
+            fixed - shrunk > (flat - shrunk) / 2.0,
+            "{flat} {shrunk} {fixed}"
+        );
+        // cos^(2q) with q = 1 for 120° elements, capped at 10 dB.
+        assert!(inverse_element_gain(0.0, 120.0) == 1.0);
+        assert!((inverse_element_gain(60f64.to_radians(), 120.0) - 4.0).abs() < 1e-9);
+        assert!((inverse_element_gain(89f64.to_radians(), 120.0) - 10.0).abs() < 1e-9);
     }
 
     #[test]

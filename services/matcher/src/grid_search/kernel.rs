@@ -200,7 +200,8 @@ impl<T: Real> Consts<T> {
     }
 }
 
-/// One block's rotation terms, padded to a whole number of vectors by repeating the last.
+/// One block's rotation terms, padded to the whole block by repeating the last (so that any
+/// vector width sees sensible padding lanes, which keep the lines short).
 #[derive(Debug, Clone, Copy)]
 struct RotBlock<T> {
     /// Real rotations in the block.
@@ -224,7 +225,7 @@ impl<T: Real> RotBlock<T> {
             cos: [T::ZERO; BLOCK],
             sin: [T::ZERO; BLOCK],
         };
-        for i in 0..kpad {
+        for i in 0..BLOCK {
             let r = &rots[i.min(k - 1)];
             b.shift[i] = T::of_f64(r.shift_bins);
             b.cos[i] = T::of_f64(r.cos);
@@ -809,8 +810,8 @@ mod avx512 {
         let mut shift = [zero; NV];
         let mut cos = [zero; NV];
         let mut sin = [zero; NV];
-        // Uniform-angle grids: the azimuth bins are a − shift, so each vector's span is
-        // known from its extreme shifts (clamping is monotone): no reductions.
+        // Uniform-angle grids: the azimuth bins are a − shift, so a span of lanes is known
+        // from their extreme shifts.
         let mut shift_lo = [0.0f32; NV];
         let mut shift_hi = [0.0f32; NV];
         // The real (not padding) lanes of each vector.
@@ -826,6 +827,8 @@ mod avx512 {
             let n = rb.k.saturating_sub(o).min(W);
             real[q] = ((1u32 << n) - 1) as u16;
         }
+        let block_shift_lo = shift_lo.iter().fold(f32::INFINITY, |m, &v| m.min(v));
+        let block_shift_hi = shift_hi.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let (mut ay, mut ayy, mut axy) = ([zero; NV], [zero; NV], [zero; NV]);
         let (mut pn, mut px, mut pxx) = ([zero; NV], [zero; NV], [zero; NV]);
         let (mut all_n, mut all_x, mut all_xx) = (0u32, 0.0f32, 0.0f32);
@@ -850,6 +853,7 @@ mod avx512 {
             let row = sc.row[i] as usize;
             let mut all_in = true;
             let mut inside = [0u16; NV];
+            let mut abc = [zero; NV];
             for q in 0..NV {
                 let (ab, front) = if v.sine {
                     let sn = _mm512_fmsub_ps(bv, cos[q], _mm512_mul_ps(av, sin[q]));
@@ -861,61 +865,96 @@ mod avx512 {
                 } else {
                     (_mm512_sub_ps(av, shift[q]), 0xffff)
                 };
-                let ins = front
-                    & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(ab, zero)
-                    & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(ab, max_ab);
+                // max returns its second operand when the first is NaN: NaN → 0.
+                abc[q] = _mm512_min_ps(_mm512_max_ps(ab, zero), max_ab);
+                // Inside [0, max_ab] exactly when clamping left it unchanged (NaN ≠ NaN).
+                let ins = front & _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(ab, abc[q]);
                 inside[q] = ins;
                 all_in &= (ins & real[q]) == real[q];
-                // max returns its second operand when the first is NaN: NaN → 0.
-                let abc = _mm512_min_ps(_mm512_max_ps(ab, zero), max_ab);
+            }
+            // The span of columns the block reads, base..=top: uniform-angle grids from the
+            // extreme shifts (clamping is monotone), sine grids by reduction.
+            let clamp = |t: f32| t.max(0.0).min(k.max_ab);
+            let span = |q0: usize, q1: usize| -> (usize, usize) {
                 let (lo, hi) = if v.sine {
-                    (_mm512_reduce_min_ps(abc), _mm512_reduce_max_ps(abc))
+                    let (mut lo, mut hi) = (abc[q0], abc[q0]);
+                    for c in &abc[q0 + 1..q1] {
+                        lo = _mm512_min_ps(lo, *c);
+                        hi = _mm512_max_ps(hi, *c);
+                    }
+                    (_mm512_reduce_min_ps(lo), _mm512_reduce_max_ps(hi))
+                } else if q1 - q0 == NV {
+                    (clamp(a - block_shift_hi), clamp(a - block_shift_lo))
                 } else {
-                    let clamp = |t: f32| t.max(0.0).min(k.max_ab);
-                    (clamp(a - shift_hi[q]), clamp(a - shift_lo[q]))
+                    (clamp(a - shift_hi[q0]), clamp(a - shift_lo[q0]))
                 };
-                let base = lo.trunc_index();
-                let top = hi.trunc_index() + 1;
-                let f = _mm512_cvttps_epi32(abc);
-                let wa = _mm512_sub_ps(abc, _mm512_cvtepi32_ps(f));
-                let idx = _mm512_sub_epi32(f, _mm512_set1_epi32(base as i32));
-                let idx1 = _mm512_add_epi32(idx, next);
-                let g = row + base;
+                (lo.trunc_index(), hi.trunc_index() + 1)
+            };
+            // The range-interpolated line over columns g..g + 32 in two registers.
+            let line2 = |g: usize| {
                 debug_assert!(g + stride + 2 * W <= grid_len);
                 // SAFETY: g + stride ≤ n_range · stride + n_azimuth − 1, and the grid has
                 // ≥ 32 floats of padding after its (n_range + 1) · stride values.
-                let lower0 = _mm512_loadu_ps(grid.add(g));
-                let upper0 = _mm512_loadu_ps(grid.add(g + stride));
-                let l0 = _mm512_fmadd_ps(_mm512_sub_ps(upper0, lower0), wrv, lower0);
-                let (y0, y1) = if top - base < 2 * W {
-                    // The span (columns base..=top) fits two registers: permutes.
-                    let lower1 = _mm512_loadu_ps(grid.add(g + W));
-                    let upper1 = _mm512_loadu_ps(grid.add(g + stride + W));
-                    let l1 = _mm512_fmadd_ps(_mm512_sub_ps(upper1, lower1), wrv, lower1);
-                    (
-                        _mm512_permutex2var_ps(l0, idx, l1),
-                        _mm512_permutex2var_ps(l0, idx1, l1),
-                    )
-                } else {
-                    // Wider: the line in the buffer, gathered.
-                    let len = top - base + 1;
-                    let mut j = 0;
-                    while j < len {
-                        debug_assert!(g + stride + j + W <= grid_len && j + W <= line_len);
-                        // SAFETY: as above; the line buffer holds stride + 2·16 floats.
-                        let lo = _mm512_loadu_ps(grid.add(g + j));
-                        let up = _mm512_loadu_ps(grid.add(g + stride + j));
-                        let l = _mm512_fmadd_ps(_mm512_sub_ps(up, lo), wrv, lo);
-                        _mm512_storeu_ps(line.add(j), l);
-                        j += W;
-                    }
-                    // SAFETY: 0 ≤ idx < idx1 ≤ top − base < len.
-                    (
-                        _mm512_i32gather_ps::<4>(idx, line as *const f32),
-                        _mm512_i32gather_ps::<4>(idx1, line as *const f32),
-                    )
+                let l = |o: usize| {
+                    let lower = _mm512_loadu_ps(grid.add(g + o));
+                    let upper = _mm512_loadu_ps(grid.add(g + stride + o));
+                    _mm512_fmadd_ps(_mm512_sub_ps(upper, lower), wrv, lower)
                 };
+                (l(0), l(W))
+            };
+            let mut ys = [(zero, zero); NV];
+            let (base, top) = span(0, NV);
+            if top - base < 2 * W {
+                // One line for the whole block, looked up by permutes.
+                let (l0, l1) = line2(row + base);
+                let basev = _mm512_set1_epi32(base as i32);
+                for q in 0..NV {
+                    let idx = _mm512_sub_epi32(_mm512_cvttps_epi32(abc[q]), basev);
+                    ys[q] = (
+                        _mm512_permutex2var_ps(l0, idx, l1),
+                        _mm512_permutex2var_ps(l0, _mm512_add_epi32(idx, next), l1),
+                    );
+                }
+            } else {
+                for q in 0..NV {
+                    let (base, top) = span(q, q + 1);
+                    let idx = _mm512_sub_epi32(
+                        _mm512_cvttps_epi32(abc[q]),
+                        _mm512_set1_epi32(base as i32),
+                    );
+                    let idx1 = _mm512_add_epi32(idx, next);
+                    ys[q] = if top - base < 2 * W {
+                        let (l0, l1) = line2(row + base);
+                        (
+                            _mm512_permutex2var_ps(l0, idx, l1),
+                            _mm512_permutex2var_ps(l0, idx1, l1),
+                        )
+                    } else {
+                        // Wider than two registers: the line in the buffer, gathered.
+                        let (g, len) = (row + base, top - base + 1);
+                        let mut j = 0;
+                        while j < len {
+                            debug_assert!(g + stride + j + W <= grid_len && j + W <= line_len);
+                            // SAFETY: as above; the line buffer holds stride + 2·16 floats.
+                            let lo = _mm512_loadu_ps(grid.add(g + j));
+                            let up = _mm512_loadu_ps(grid.add(g + stride + j));
+                            let l = _mm512_fmadd_ps(_mm512_sub_ps(up, lo), wrv, lo);
+                            _mm512_storeu_ps(line.add(j), l);
+                            j += W;
+                        }
+                        // SAFETY: 0 ≤ idx < idx1 ≤ top − base < len.
+                        (
+                            _mm512_i32gather_ps::<4>(idx, line as *const f32),
+                            _mm512_i32gather_ps::<4>(idx1, line as *const f32),
+                        )
+                    };
+                }
+            }
+            for q in 0..NV {
+                let (y0, y1) = ys[q];
+                let wa = _mm512_sub_ps(abc[q], _mm512_cvtepi32_ps(_mm512_cvttps_epi32(abc[q])));
                 let y = _mm512_fmadd_ps(_mm512_sub_ps(y1, y0), wa, y0);
+                let ins = inside[q];
                 // Outside lanes keep their sums (the same as adding y · 0).
                 ay[q] = _mm512_mask_add_ps(ay[q], ins, ay[q], y);
                 ayy[q] = _mm512_mask3_fmadd_ps(y, y, ayy[q], ins);
