@@ -19,8 +19,10 @@
 //! The candidates are searched as the *radar's* motion in its own frame (identical to the
 //! platform's motion when the radar sits at `base_link`) because then a rotation is a pure
 //! shift of every point's azimuth about a fixed centre: each ROI point's range and bearing
-//! from a candidate translation are computed once and reused for all rotations. The result is
-//! converted to the platform step through the mount.
+//! from a candidate translation are computed once and reused for all rotations (see the
+//! `kernel` submodule for how the scorer is organised, and [`Scorer`] for the plain
+//! reference it is tested against). The result is converted to the platform step through
+//! the mount.
 
 use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
 use egoradar_types::frames::wrap_angle;
@@ -169,18 +171,7 @@ pub struct GridSearchConfig {
     /// fraction of the contrast below the best, makes the step ambiguous.
     pub ambiguity_margin: f64,
     pub ambiguity_separation_steps: usize,
-    /// The radar's element azimuth beamwidth (`RadarConfig::element_beamwidth_az_deg`): the
-    /// map is divided by the two-way element power pattern `cos^(2q)(θ)` (−3 dB per element
-    /// at half this width, the simulator's model) before it is correlated, floored at
-    /// [`MAX_GAIN_COMPENSATION_DB`]. The pattern is fixed in the radar frame, so left in the
-    /// map it matches itself best at zero rotation and pulls every turn towards zero (about
-    /// 2.5 % with the IWR1443's 120° elements). `None`: no compensation.
-    pub element_beamwidth_az_deg: Option<f64>,
 }
-
-/// Most gain a compensated cell gets (near ±90° the pattern goes to zero, and what is left
-/// there is noise).
-pub const MAX_GAIN_COMPENSATION_DB: f64 = 10.0;
 
 impl Default for GridSearchConfig {
     fn default() -> Self {
@@ -200,7 +191,6 @@ impl Default for GridSearchConfig {
             min_contrast: 0.1,
             ambiguity_margin: 0.1,
             ambiguity_separation_steps: 2,
-            element_beamwidth_az_deg: None,
         }
     }
 }
@@ -267,14 +257,6 @@ impl GridSearchConfig {
                 "min_contrast",
                 "must be finite and not negative",
             ));
-        }
-        if let Some(bw) = self.element_beamwidth_az_deg {
-            if !(bw > 0.0 && bw < 180.0) {
-                return Err(GridConfigError::new(
-                    "element_beamwidth_az_deg",
-                    format!("must be in (0, 180) degrees, got {bw}"),
-                ));
-            }
         }
         if !unit(self.ambiguity_margin) {
             return Err(GridConfigError::new(
@@ -466,8 +448,6 @@ pub struct Scan {
     stride: usize,
     non_finite: usize,
     scratch: Vec<f32>,
-    /// Per azimuth bin, the inverse element gain applied to the power.
-    inv_gain: Vec<f32>,
 }
 
 impl Scan {
@@ -487,7 +467,6 @@ impl Scan {
             stride: 0,
             non_finite: 0,
             scratch: Vec::new(),
-            inv_gain: Vec::new(),
         };
         s.load(geometry, stamp_ns, power, mount, cfg)?;
         Ok(s)
@@ -570,18 +549,11 @@ impl Scan {
                 Intensity::Linear => p,
             }
         };
-        // The inverse two-way element pattern per azimuth bin (1 without compensation).
-        self.inv_gain.clear();
-        self.inv_gain
-            .extend((0..na).map(|a| match cfg.element_beamwidth_az_deg {
-                Some(bw) => inverse_element_gain(geometry.angle_of_bin(a as f64), bw) as f32,
-                None => 1.0,
-            }));
         let stride = self.stride;
         let grid = &mut self.grid;
         for (row, out) in power.chunks_exact(na).zip(grid.chunks_exact_mut(stride)) {
-            for ((o, &p), &ig) in out.iter_mut().zip(row).zip(&self.inv_gain) {
-                *o = map(p * ig);
+            for (o, &p) in out.iter_mut().zip(row) {
+                *o = map(p);
             }
             out[na] = out[na - 1];
         }
@@ -655,18 +627,6 @@ impl Scan {
         let ab = self.geometry.bin_of_angle(azimuth_rad)?;
         self.sample_bins(rb, ab)
     }
-}
-
-/// `1 / cos^(2q)(θ)`, the inverse two-way power pattern of elements that are −3 dB at half
-/// `beamwidth_deg` (`cos^q(half) = 1/2`), at most [`MAX_GAIN_COMPENSATION_DB`].
-fn inverse_element_gain(azimuth_rad: f64, beamwidth_deg: f64) -> f64 {
-    let q = 0.5f64.ln() / (0.5 * beamwidth_deg).to_radians().cos().ln();
-    let cap = 10f64.powf(MAX_GAIN_COMPENSATION_DB / 10.0);
-    let c = azimuth_rad.cos();
-    if c <= 0.0 {
-        return cap;
-    }
-    c.powf(-2.0 * q).min(cap)
 }
 
 fn db(p: f32) -> f32 {
@@ -2108,31 +2068,17 @@ mod tests {
         (ratio / n as f64, (sq / n as f64).sqrt())
     }
 
+    /// Diagnostic (not a check): how much an element pattern fixed in the radar frame
+    /// shrinks pure turns on synthetic scans. `cargo test --release -p egoradar-matcher
+    /// --lib turn_bias -- --ignored --nocapture`.
     #[test]
-    fn the_element_pattern_shrinks_turns_and_its_compensation_undoes_most_of_it() {
-        // The IWR1443's 120° elements: two-way power cos²θ, fixed in the radar frame.
-        let plain = GridSearchConfig::default();
-        let compensated = GridSearchConfig {
-            element_beamwidth_az_deg: Some(120.0),
-            ..Default::default()
-        };
-        let (flat, flat_rms) = turn_ratio(0.0, &plain, 32);
-        let (shrunk, shrunk_rms) = turn_ratio(2.0, &plain, 32);
-        let (fixed, fixed_rms) = turn_ratio(2.0, &compensated, 32);
-        println!(
-            "estimated / true turn: no pattern {flat:.4} (rms {flat_rms:.3}°), cos² pattern {shrunk:.4} ({shrunk_rms:.3}°), compensated {fixed:.4} ({fixed_rms:.3}°)"
-        );
-        // The pattern pulls turns towards zero by percents.
-        assert!(flat - shrunk > 0.015, "{flat} {shrunk}");
-        // Compensating it gives back at least half of that.
-        assert!(
-            fixed - shrunk > (flat - shrunk) / 2.0,
-            "{flat} {shrunk} {fixed}"
-        );
-        // cos^(2q) with q = 1 for 120° elements, capped at 10 dB.
-        assert!(inverse_element_gain(0.0, 120.0) == 1.0);
-        assert!((inverse_element_gain(60f64.to_radians(), 120.0) - 4.0).abs() < 1e-9);
-        assert!((inverse_element_gain(89f64.to_radians(), 120.0) - 10.0).abs() < 1e-9);
+    #[ignore = "diagnostic: prints turn ratios, asserts nothing"]
+    fn turn_bias_from_an_element_pattern() {
+        let cfg = GridSearchConfig::default();
+        for q in [0.0, 2.0, 4.0] {
+            let (ratio, rms) = turn_ratio(q, &cfg, 64);
+            println!("two-way cos^{q} pattern: estimated / true turn {ratio:.4}, rms {rms:.3}°");
+        }
     }
 
     #[test]

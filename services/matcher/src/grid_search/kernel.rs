@@ -19,16 +19,20 @@
 //!   subtraction; sine grid: its cosine and sine, so that a rotation is two multiply-adds,
 //!   no trigonometry). This pass is branch-free and vectorises.
 //! - per sample, for a block of up to [`BLOCK`] rotations: the azimuth bins of all the
-//!   rotations (a vector op per 8), their span, the range-interpolated line of the current
-//!   scan over that span (contiguous loads), then each rotation's value is a linear
-//!   interpolation of that line, gathered from L1. Three running sums per rotation
-//!   (Σy, Σy², Σxy) stay in registers; Σ1, Σx, Σx² are shared by all rotations in which the
-//!   sample is inside the scan (almost always) and kept per rotation only otherwise.
-//! - nothing allocates once the per-thread scratch has grown to the sample count.
+//!   rotations (one vector op per 8 or 16 rotations), their span, the range-interpolated
+//!   line of the current scan over that span (contiguous loads: the bilinear read's range
+//!   half, shared by every rotation), then each rotation's value is a linear interpolation
+//!   along that line: a two-register permute (AVX-512, spans of ≤ 32 columns: seed 001's
+//!   coarse block on a 1° map, or each 16 rotations on a sine map of ≥ 0.6° bins) or a
+//!   gather from L1. Three running sums per rotation (Σy, Σy², Σxy) stay in registers;
+//!   Σ1, Σx, Σx² are shared by all rotations in which the sample is inside the scan (almost
+//!   always) and kept per rotation only otherwise.
+//! - nothing allocates once the per-thread scratch has grown to the sample count; rayon
+//!   splits the translations, each thread with its own scratch.
 //!
 //! The portable path is generic over `f32` / `f64` (`f64` is what the tests compare with the
-//! reference to 1e-9); the search runs `f32`, with an AVX2 + FMA path for the per-sample
-//! rotation block when the CPU has it.
+//! reference to 1e-9); the search runs `f32` (the tests show it picks the reference's cell),
+//! with AVX-512 or AVX2 + FMA for the per-sample rotation block when the CPU has them.
 
 use super::{fast_atan2, Acc, Rot, Samples, View};
 use std::ops::{Add, AddAssign, Mul, Sub};
@@ -733,10 +737,10 @@ mod avx2 {
     }
 }
 
-/// The per-sample rotation block in AVX-512: 16 rotations per vector, and each vector's
-/// line lookups are two-register permutes (`vpermt2ps`, a 32-entry table) instead of
-/// gathers whenever its azimuth span fits 32 columns (seed 001's grids: always on uniform-
-/// angle maps of ≥ 1° bins, and on sine maps of ≥ 0.7° bins); gathers otherwise.
+/// The per-sample rotation block in AVX-512: 16 rotations per vector; the line lookups are
+/// two-register permutes (`vpermt2ps`, a 32-entry table): one line for the whole block when
+/// its azimuth span fits 32 columns, else one per vector, and gathers from the line buffer
+/// for a vector whose span is wider still.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::*;
