@@ -635,7 +635,7 @@ fn db(p: f32) -> f32 {
 
 /// Floats of zero padding after a scan's grid: whole-vector reads of its last row stay
 /// inside.
-const GRID_PAD: usize = 32;
+const GRID_PAD: usize = 48;
 
 /// Bilinear read at cell `cell` (`r0 · stride + a0`) with weights towards the next range
 /// row and azimuth column. The caller keeps `r0 ≤ n_r − 1` and `a0 ≤ n_a − 1`, so the four

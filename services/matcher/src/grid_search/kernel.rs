@@ -22,9 +22,9 @@
 //!   rotations (one vector op per 8 or 16 rotations), their span, the range-interpolated
 //!   line of the current scan over that span (contiguous loads: the bilinear read's range
 //!   half, shared by every rotation), then each rotation's value is a linear interpolation
-//!   along that line: a two-register permute (AVX-512, spans of ≤ 32 columns: seed 001's
-//!   coarse block on a 1° map, or each 16 rotations on a sine map of ≥ 0.6° bins) or a
-//!   gather from L1. Three running sums per rotation (Σy, Σy², Σxy) stay in registers;
+//!   along that line: permutes from two or three registers (AVX-512, spans of ≤ 48
+//!   columns: seed 001's coarse block of 21 rotations on maps of ≥ 0.45° bins) or a gather
+//!   from L1. Three running sums per rotation (Σy, Σy², Σxy) stay in registers;
 //!   Σ1, Σx, Σx² are shared by all rotations in which the sample is inside the scan (almost
 //!   always) and kept per rotation only otherwise.
 //! - nothing allocates once the per-thread scratch has grown to the sample count; rayon
@@ -738,9 +738,9 @@ mod avx2 {
 }
 
 /// The per-sample rotation block in AVX-512: 16 rotations per vector; the line lookups are
-/// two-register permutes (`vpermt2ps`, a 32-entry table): one line for the whole block when
-/// its azimuth span fits 32 columns, else one per vector, and gathers from the line buffer
-/// for a vector whose span is wider still.
+/// permutes: one line for the whole block when its azimuth span fits 32 columns (two
+/// registers, `vpermt2ps`) or 48 (a third by a masked `vpermps`), else one per vector, and
+/// gathers from the line buffer for a vector whose span is wider still.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::*;
@@ -794,7 +794,7 @@ mod avx512 {
     ///
     /// # Safety
     /// AVX-512F + FMA; `sc` prepared for `s`, `sc.line` at least `stride + 2·16` long, and
-    /// the grid padded by [`GRID_PAD`](super::super::GRID_PAD) ≥ 32 floats.
+    /// the grid padded by [`GRID_PAD`](super::super::GRID_PAD) ≥ 48 floats.
     #[target_feature(enable = "avx512f,avx2,fma")]
     unsafe fn block<const NV: usize>(
         v: &View,
@@ -804,7 +804,7 @@ mod avx512 {
         sc: &mut Scratch<f32>,
     ) -> Sums<f32> {
         const { assert!(NV * W <= BLOCK) };
-        const { assert!(super::super::GRID_PAD >= 2 * W) };
+        const { assert!(super::super::GRID_PAD >= 3 * W) };
         let mut sums = Sums::<f32>::new();
         let zero = _mm512_setzero_ps();
         let one = _mm512_set1_ps(1.0);
@@ -918,6 +918,30 @@ mod avx512 {
                         _mm512_permutex2var_ps(l0, idx, l1),
                         _mm512_permutex2var_ps(l0, _mm512_add_epi32(idx, next), l1),
                     );
+                }
+            } else if top - base < 3 * W {
+                // Three registers (sine grids near boresight): the third by a masked
+                // one-register permute, which reads only the index's low four bits.
+                let (l0, l1) = line2(row + base);
+                let l2 = {
+                    let g = row + base + 2 * W;
+                    debug_assert!(g + stride + W <= grid_len);
+                    // SAFETY: g + stride ≤ n_range · stride + n_azimuth − 1 + 32, and the
+                    // grid has 48 floats of padding.
+                    let lower = _mm512_loadu_ps(grid.add(g));
+                    let upper = _mm512_loadu_ps(grid.add(g + stride));
+                    _mm512_fmadd_ps(_mm512_sub_ps(upper, lower), wrv, lower)
+                };
+                let basev = _mm512_set1_epi32(base as i32);
+                let third = _mm512_set1_epi32(2 * W as i32);
+                let look = |idx: __m512i| {
+                    let y = _mm512_permutex2var_ps(l0, idx, l1);
+                    let far = _mm512_cmpge_epi32_mask(idx, third);
+                    _mm512_mask_permutexvar_ps(y, far, idx, l2)
+                };
+                for q in 0..NV {
+                    let idx = _mm512_sub_epi32(_mm512_cvttps_epi32(abc[q]), basev);
+                    ys[q] = (look(idx), look(_mm512_add_epi32(idx, next)));
                 }
             } else {
                 for q in 0..NV {
@@ -1079,8 +1103,9 @@ mod tests {
     }
 
     /// The test crate's grids: 181 bins over ±90° in angle; 121 bins uniform in sine over
-    /// ±70° (wide bins at the edges).
-    fn grids() -> [(&'static str, ScanGeometry); 2] {
+    /// ±70° (wide bins at the edges); and the benchmark's 181 bins uniform in sine over ±90°
+    /// (bins of 0.64° at boresight: the coarse block spans more than 32 columns there).
+    fn grids() -> [(&'static str, ScanGeometry); 3] {
         let s = 70f64.to_radians().sin();
         [
             (
@@ -1105,6 +1130,19 @@ mod tests {
                     AzimuthGrid::UniformSine {
                         first: -s,
                         step: 2.0 * s / 120.0,
+                    },
+                )
+                .unwrap(),
+            ),
+            (
+                "sine-181",
+                ScanGeometry::new(
+                    256,
+                    181,
+                    0.078,
+                    AzimuthGrid::UniformSine {
+                        first: -1.0,
+                        step: 2.0 / 180.0,
                     },
                 )
                 .unwrap(),
