@@ -1,24 +1,60 @@
 //! evaluator: collects the ground truth and the estimated trajectory as they stream by and,
-//! when both have ended, writes `metrics.json` and the plots into the run directory.
+//! when both have ended, writes `metrics.json` and the plots into the run directory. With
+//! loop-closure descriptors in the run it also scores them against the ground truth
+//! (precision and recall of true revisits).
 
 use anyhow::{Context, Result};
 use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
 use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber, Wakeup};
+use egoradar_optimiser::{revisit_precision_recall, LoopDetectorConfig};
 use egoradar_types::frames::TumPose;
 use egoradar_types::msg::FRAME_MAP;
-use egoradar_types::topics::{GroundTruth, LoopClosures, Trajectory};
+use egoradar_types::topics::{Descriptor, GroundTruth, LoopClosures, Trajectory};
 use std::collections::BTreeMap;
 use std::time::Duration;
 
 pub struct Settings {
     options: EvalOptions,
     title: Option<String>,
+    revisit: RevisitSettings,
+}
+
+/// What counts as a true revisit when the descriptors are scored: ground-truth poses within
+/// this distance and yaw (the loop edges' check uses the same), and δ below the loop
+/// detector's threshold, frames at least its `min_gap` apart.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RevisitSettings {
+    radius_m: f64,
+    max_yaw_deg: f64,
+    threshold: f32,
+    min_gap: usize,
+}
+
+impl Default for RevisitSettings {
+    fn default() -> Self {
+        let loops = LoopDetectorConfig::default();
+        Self {
+            radius_m: 1.5,
+            max_yaw_deg: 20.0,
+            threshold: loops.threshold,
+            min_gap: loops.min_gap,
+        }
+    }
 }
 
 pub fn parse(mut section: toml::Table) -> Result<Settings> {
     let title = super::take_string(&mut section, "title")?;
+    let revisit = match section.remove("revisit") {
+        Some(v) => v.try_into().context("evaluator configuration `revisit`")?,
+        None => RevisitSettings::default(),
+    };
     let options: EvalOptions = section.try_into().context("evaluator configuration")?;
-    Ok(Settings { options, title })
+    Ok(Settings {
+        options,
+        title,
+        revisit,
+    })
 }
 
 pub fn run(settings: Settings) -> Result<()> {
@@ -27,6 +63,7 @@ pub fn run(settings: Settings) -> Result<()> {
     let gt_sub = TopicSubscriber::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing)?;
     let traj_sub = TopicSubscriber::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing)?;
     let loops_sub = TopicSubscriber::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing)?;
+    let desc_sub = TopicSubscriber::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing)?;
     let mut health = HealthReporter::new(&node, &ctx)?;
     let wakeup = Wakeup::new()?;
     let _guards = wakeup.attach(&[gt_sub.listener(), traj_sub.listener()])?;
@@ -39,6 +76,7 @@ pub fn run(settings: Settings) -> Result<()> {
     let mut odom: BTreeMap<u64, TumPose> = BTreeMap::new();
     let mut map: BTreeMap<u64, TumPose> = BTreeMap::new();
     let mut loop_closures = 0u64;
+    let mut descriptors: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
     loop {
         let running = wakeup.wait(Duration::from_secs(1))?;
         gt_sub.drain(|_, poses| {
@@ -75,7 +113,13 @@ pub fn run(settings: Settings) -> Result<()> {
             }
             Ok(())
         })?;
-        health.tick(&[&gt_sub, &traj_sub, &loops_sub], &[])?;
+        desc_sub.drain(|h, d| {
+            if !h.stream.is_end_of_stream() && !d.is_empty() {
+                descriptors.insert(h.stream.stamp_ns, d.to_vec());
+            }
+            Ok(())
+        })?;
+        health.tick(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
         if !running {
             return Ok(());
         }
@@ -87,7 +131,7 @@ pub fn run(settings: Settings) -> Result<()> {
     if gt.is_empty() {
         // A real sensor has no ground truth: the trajectory is written, metrics are not.
         tracing::info!("no ground truth in this run: metrics.json is not written");
-        health.report(&[&gt_sub, &traj_sub, &loops_sub], &[])?;
+        health.report(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
         return Ok(());
     }
     let has_map = !map.is_empty();
@@ -108,19 +152,22 @@ pub fn run(settings: Settings) -> Result<()> {
             .unwrap_or_default()
     });
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
+    let mut json = serde_json::to_value(&evaluation.metrics)?;
+    if let Some(score) = score_descriptors(&gt, &descriptors, &settings.revisit)? {
+        tracing::info!(
+            "descriptor: {} true revisits among {} frame pairs; precision {:.3}, recall {:.3} at delta < {}, average precision {:.3}",
+            score.revisits, score.pairs, score.precision, score.recall, settings.revisit.threshold, score.average_precision
+        );
+        json["descriptor_revisit"] = serde_json::to_value(score)?;
+    }
     if has_map {
         // Seed 001's table: loop closures, and yaw ATE before (odometry) and after them.
         let before =
             evaluate_detailed(&gt, &odom, &settings.options).context("evaluating the odometry")?;
-        let mut json = serde_json::to_value(&evaluation.metrics)?;
         json["loop_closures"] = loop_closures.into();
         json["ate_yaw_rmse_deg_odometry"] = before.metrics.ate_yaw_rmse_deg.into();
         json["ate_rmse_m_odometry"] = before.metrics.ate_rmse_m.into();
         json["ate_mean_m_odometry"] = before.metrics.ate_mean_m.into();
-        std::fs::write(
-            &report.metrics_json,
-            serde_json::to_string_pretty(&json)? + "\n",
-        )?;
         egoradar_eval::plot_trajectory(
             &ctx.run_dir.join("trajectory_odometry.png"),
             &before.pairs.iter().map(|p| p.0).collect::<Vec<_>>(),
@@ -128,6 +175,10 @@ pub fn run(settings: Settings) -> Result<()> {
             &format!("{title}: odometry before loop closure"),
         )?;
     }
+    std::fs::write(
+        &report.metrics_json,
+        serde_json::to_string_pretty(&json)? + "\n",
+    )?;
     let m = &evaluation.metrics;
     tracing::info!(
         "{} frames: ATE mean {:.4} m, max {:.4} m, rmse {:.4} m; yaw rmse {:.3} deg -> {}",
@@ -138,6 +189,35 @@ pub fn run(settings: Settings) -> Result<()> {
         m.ate_yaw_rmse_deg,
         report.metrics_json.display()
     );
-    health.report(&[&gt_sub, &traj_sub], &[])?;
+    health.report(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
     Ok(())
+}
+
+/// The descriptors of the frames that have a ground-truth pose, scored as revisit detectors;
+/// `None` when the run has no descriptors.
+fn score_descriptors(
+    gt: &[TumPose],
+    descriptors: &BTreeMap<u64, Vec<f32>>,
+    cfg: &RevisitSettings,
+) -> Result<Option<egoradar_optimiser::RevisitScore>> {
+    let by_stamp: BTreeMap<u64, &TumPose> = gt.iter().map(|p| (p.stamp_ns, p)).collect();
+    let (mut descs, mut poses) = (Vec::new(), Vec::new());
+    for (stamp, d) in descriptors {
+        if let Some(p) = by_stamp.get(stamp) {
+            descs.push(d.as_slice());
+            poses.push([p.x, p.y, p.yaw]);
+        }
+    }
+    if descs.is_empty() {
+        return Ok(None);
+    }
+    let score = revisit_precision_recall(
+        &descs,
+        &poses,
+        cfg.threshold,
+        cfg.min_gap,
+        cfg.radius_m,
+        cfg.max_yaw_deg.to_radians(),
+    )?;
+    Ok(Some(score))
 }

@@ -19,7 +19,9 @@ use std::path::PathBuf;
 
 pub use g2o::{format_g2o, optimize_g2o, parse_g2o, read_g2o, write_g2o, G2oError, Report};
 pub use graph::{Edge, Mat3, PoseGraph, Vertex, SEED001_INFORMATION};
-pub use loops::{LoopCandidate, LoopDetector, LoopDetectorConfig};
+pub use loops::{
+    revisit_precision_recall, LoopCandidate, LoopDetector, LoopDetectorConfig, RevisitScore,
+};
 pub use optimiser::{Optimiser, OptimiserConfig};
 pub use solver::{optimise, Algorithm, RobustKernel, SolveReport, SolverOptions};
 

@@ -485,3 +485,76 @@ pub fn naive_runs(
     }
     out
 }
+
+/// How well the descriptor separates revisits from other places, against ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RevisitScore {
+    /// Frame pairs at least `min_gap` frames apart that were scored.
+    pub pairs: u64,
+    /// Of them, true revisits (ground-truth poses within the radius and yaw).
+    pub revisits: u64,
+    /// Pairs with δ below the threshold, and of those the true revisits.
+    pub matches: u64,
+    pub true_matches: u64,
+    /// true_matches / matches (1 when nothing matched) and true_matches / revisits (1 when
+    /// there was nothing to find).
+    pub precision: f64,
+    pub recall: f64,
+    /// Area under the precision–recall curve over all thresholds (mean precision at each
+    /// true revisit ranked by δ): the descriptor's quality independent of the threshold.
+    pub average_precision: f64,
+}
+
+/// Precision and recall of "δ(i, j) < `threshold`" as a detector of true revisits, over every
+/// pair of frames `min_gap` or more apart: a pair is a revisit when its ground-truth poses
+/// (x, y, yaw) are within `radius_m` and `max_yaw_rad`. Frame pairs, not loops: this scores the
+/// descriptor, before the run rule and the scan-match verification that build loops from it.
+pub fn revisit_precision_recall(
+    descriptors: &[&[f32]],
+    poses: &[[f64; 3]],
+    threshold: f32,
+    min_gap: usize,
+    radius_m: f64,
+    max_yaw_rad: f64,
+) -> Result<RevisitScore, OptimiserError> {
+    if descriptors.len() != poses.len() {
+        return Err(OptimiserError::Config(format!(
+            "revisit score: {} descriptors but {} poses",
+            descriptors.len(),
+            poses.len()
+        )));
+    }
+    let n = descriptors.len();
+    // (δ, revisit) of every pair; δ ranks them for the average precision.
+    let mut scored: Vec<(f32, bool)> = Vec::new();
+    for i in 0..n {
+        for j in (i + min_gap.max(1))..n {
+            let (a, b) = (&poses[i], &poses[j]);
+            let dyaw = (b[2] - a[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            let revisit = (b[0] - a[0]).hypot(b[1] - a[1]) <= radius_m && dyaw.abs() <= max_yaw_rad;
+            scored.push((cosine_distance(descriptors[i], descriptors[j]), revisit));
+        }
+    }
+    let revisits = scored.iter().filter(|p| p.1).count() as u64;
+    let matches = scored.iter().filter(|p| p.0 < threshold).count() as u64;
+    let true_matches = scored.iter().filter(|p| p.0 < threshold && p.1).count() as u64;
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut hits, mut precision_sum) = (0u64, 0.0f64);
+    for (rank, p) in scored.iter().enumerate() {
+        if p.1 {
+            hits += 1;
+            precision_sum += hits as f64 / (rank + 1) as f64;
+        }
+    }
+    let ratio = |a: f64, b: u64| if b == 0 { 1.0 } else { a / b as f64 };
+    Ok(RevisitScore {
+        pairs: scored.len() as u64,
+        revisits,
+        matches,
+        true_matches,
+        precision: ratio(true_matches as f64, matches),
+        recall: ratio(true_matches as f64, revisits),
+        average_precision: ratio(precision_sum, revisits),
+    })
+}

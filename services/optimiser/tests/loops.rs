@@ -187,3 +187,55 @@ fn two_threads_give_the_same_answer() {
     assert_eq!(fa, fb);
     assert!(fa.iter().any(|c| c.offset == 7500));
 }
+
+/// A path out and back along the same line: frames 0..40 at x = 0..39 m, frames 40..80 retrace
+/// x = 0..39 m. Descriptors are the place's signature (plus noise), so every true revisit
+/// matches and nothing else does, except where the test plants false matches.
+#[test]
+fn descriptor_precision_and_recall_count_true_revisits_from_ground_truth() {
+    use egoradar_optimiser::revisit_precision_recall;
+    let mut rng = Rng::new(7);
+    let places: Vec<Vec<f32>> = (0..40).map(|_| random_unit(&mut rng, 32)).collect();
+    let mut descriptors = Vec::new();
+    let mut poses = Vec::new();
+    for k in 0..80 {
+        let place = &places[k % 40];
+        descriptors.push(
+            place
+                .iter()
+                .map(|v| v + 0.01 * rng.normal() as f32)
+                .collect::<Vec<_>>(),
+        );
+        poses.push([(k % 40) as f64, 0.0, 0.0]);
+    }
+    let refs: Vec<&[f32]> = descriptors.iter().map(|d| d.as_slice()).collect();
+    // 0.5 m radius: only the same place is a revisit; 40 true pairs (k, k + 40).
+    let s = revisit_precision_recall(&refs, &poses, 0.1, 20, 0.5, 0.35).unwrap();
+    assert_eq!(s.revisits, 40);
+    assert_eq!((s.matches, s.true_matches), (40, 40));
+    assert_eq!(
+        (s.precision, s.recall, s.average_precision),
+        (1.0, 1.0, 1.0)
+    );
+
+    // The same place facing the other way is not a revisit (yaw beyond 20°): recall stays 1,
+    // precision drops to the share of true pairs among the matches.
+    for p in poses.iter_mut().skip(60) {
+        p[2] = std::f64::consts::PI;
+    }
+    let s = revisit_precision_recall(&refs, &poses, 0.1, 20, 0.5, 0.35).unwrap();
+    assert_eq!((s.revisits, s.matches, s.true_matches), (20, 40, 20));
+    assert!((s.precision - 0.5).abs() < 1e-12 && (s.recall - 1.0).abs() < 1e-12);
+    assert!(
+        s.average_precision < 1.0 && s.average_precision > 0.25,
+        "{}",
+        s.average_precision
+    );
+
+    // A threshold nothing passes: no matches, precision by convention 1, recall 0.
+    let s = revisit_precision_recall(&refs, &poses, 1e-9, 20, 0.5, 0.35).unwrap();
+    assert_eq!((s.matches, s.precision, s.recall), (0, 1.0, 0.0));
+
+    // Mismatched inputs are an error, not a panic.
+    assert!(revisit_precision_recall(&refs[..10], &poses, 0.1, 20, 0.5, 0.35).is_err());
+}
