@@ -433,7 +433,11 @@ pub(crate) fn draw_errors(
         .fold(0.0, f64::max)
         .max(1e-4)
         * 1.1;
-    let axes = Axes::new(title, "time [s]", "absolute error [m]");
+    let axes = Axes {
+        x_format: Some(&tick),
+        y_format: Some(&tick),
+        ..Axes::new(title, "time [s]", "absolute error [m]")
+    };
     let mut chart = chart_on(path, area, &axes, 0.0..t1, 0.0..e1, text)?;
     let red = RGBColor(220, 30, 30);
     let s = chart

@@ -528,7 +528,20 @@ impl Layout<'_> {
         let (data, text) = (self.data, self.text);
         let (w, h) = root.dim_in_pixel();
         let body = if text {
-            root.titled(self.title, (FONT_FAMILY, 28))
+            // The largest font (28 px down to 14) at which the title fits the width.
+            let mut size = 28.0;
+            while size > 14.0 {
+                let font = TextStyle::from((FONT_FAMILY, size).into_font());
+                let (tw, _) = root
+                    .estimate_text_size(self.title, &font)
+                    .map_err(|e| plot_err(path, e))?;
+                // The estimate runs a few per cent short of what the glyphs take.
+                if (tw as f64 * 1.1) as u32 + 20 <= w {
+                    break;
+                }
+                size -= 2.0;
+            }
+            root.titled(self.title, (FONT_FAMILY, size))
                 .map_err(|e| plot_err(path, e))?
         } else {
             root.clone()
