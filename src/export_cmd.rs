@@ -4,7 +4,7 @@
 //! runs `launch/dca1000-file.toml` on it.
 
 use anyhow::{bail, Context, Result};
-use egoradar_capture::dca1000_export::{export_simulation, ExportOptions};
+use egoradar_capture::dca1000_export::{export_simulation, on_board, ExportOptions};
 use egoradar_capture::ti_cfg::Device;
 use egoradar_capture::{SimulationConfig, Simulator};
 use egoradar_types::RadarConfig;
@@ -31,6 +31,15 @@ pub struct ExportArgs {
     /// LVDS lanes (2 or 4) if not the device's default
     #[arg(long)]
     lanes: Option<usize>,
+    /// Re-express the radar on this board's antennas first (xwr14xx, xwr16xx, xwr18xx): for
+    /// a radar no TI board holds (wheelchair-79g); the export is then of a different array, to
+    /// compare with a simulated run of DIR/radar.toml (`--set capture.radar=DIR/radar.toml`)
+    #[arg(long, value_name = "DEVICE")]
+    on_board: Option<String>,
+}
+
+fn parse_device(flag: &str, d: &str) -> Result<Device> {
+    Device::parse(d).with_context(|| format!("{flag} `{d}`: expected xwr14xx, xwr16xx or xwr18xx"))
 }
 
 /// The radar of a capture section: a preset name or a radar TOML file (as the capture
@@ -75,22 +84,22 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         Some(toml::Value::String(s)) => s,
         Some(other) => bail!("{}.radar must be a string, found {other}", process.name),
     };
-    let radar = load_radar(&radar_spec).with_context(|| format!("radar = {radar_spec:?}"))?;
+    let mut radar = load_radar(&radar_spec).with_context(|| format!("radar = {radar_spec:?}"))?;
+    let original = radar.name.clone();
+    if let Some(d) = &args.on_board {
+        radar = on_board(&radar, parse_device("--on-board", d)?)?;
+    }
     section.remove("pacing");
     let sim_config: SimulationConfig = section
         .try_into()
         .with_context(|| format!("{}: simulation settings", process.name))?;
     let sim = Simulator::new(radar, &sim_config).context("simulation settings")?;
     let options = ExportOptions {
-        device: args
-            .device
-            .as_deref()
-            .map(|d| {
-                Device::parse(d).with_context(|| {
-                    format!("--device `{d}`: expected xwr14xx, xwr16xx or xwr18xx")
-                })
-            })
-            .transpose()?,
+        device: match (&args.device, &args.on_board) {
+            (Some(d), _) => Some(parse_device("--device", d)?),
+            (None, Some(d)) => Some(parse_device("--on-board", d)?),
+            (None, None) => None,
+        },
         lanes: args.lanes,
     };
     let total = sim.frame_count();
@@ -123,6 +132,20 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         report.saturated_frames,
         args.out.display()
     );
+    if args.on_board.is_some() {
+        println!(
+            "radar {original} re-expressed on the {} board as {}: its simulated twin is \
+             egoradar launch {} --set capture.radar={}{}",
+            report.device,
+            sim.radar().name,
+            args.launch.display(),
+            abs(&report.radar).display(),
+            args.set
+                .iter()
+                .map(|s| format!(" --set {s}"))
+                .collect::<String>()
+        );
+    }
     println!("run it with:");
     println!(
         "  egoradar launch launch/dca1000-file.toml --set capture.file={} --set capture.cfg={} \

@@ -449,38 +449,49 @@ fn bad_udp_settings_are_refused_before_anything_starts() {
     );
 }
 
-/// The seed-001 pipeline on the simulated warehouse flight, and on the same run exported as
-/// a TI capture: the same cubes, trajectory and metrics.
-#[test]
-fn an_exported_simulated_run_processes_to_the_identical_trajectory() {
+/// Export `sim_launch`'s simulated run (12 frames) with `export_args`, run the simulation
+/// (of the exported `radar.toml` when `twin_of_export`) and `dca_launch` on the export, and
+/// check the two runs saw the same cubes and made the same `files` and metrics.
+fn assert_exported_run_is_identical(
+    sim_launch: &str,
+    dca_launch: &str,
+    export_args: &[&str],
+    twin_of_export: bool,
+    files: &[&str],
+) {
     let tmp = tempfile::tempdir().unwrap();
     let frames = "capture.max_frames=12";
-    let simulated = tmp.path().join("simulated");
-    let out = launch(launch_file("uav-warehouse-1.toml"), &simulated)
-        .args(["--set", frames])
-        .output()
-        .unwrap();
-    assert_ok(&out);
-
     let export = tmp.path().join("export");
     let out = egoradar()
         .arg("export-dca1000")
-        .arg(launch_file("uav-warehouse-1.toml"))
+        .arg(launch_file(sim_launch))
         .arg("--out")
         .arg(&export)
         .args(["--set", frames])
+        .args(export_args)
         .output()
         .unwrap();
     assert_ok(&out);
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(
-        printed.contains("12 frames of iwr1443 on the xwr14xx")
-            && printed.contains("dca1000-file.toml"),
+        printed.contains("12 frames of ") && printed.contains("dca1000-file.toml"),
         "{printed}"
     );
+
+    let simulated = tmp.path().join("simulated");
+    let mut sim = launch(launch_file(sim_launch), &simulated);
+    sim.args(["--set", frames]);
+    if twin_of_export {
+        sim.arg("--set").arg(format!(
+            "capture.radar={}",
+            export.join("radar.toml").display()
+        ));
+    }
+    assert_ok(&sim.output().unwrap());
+
     let from_capture = tmp.path().join("from_capture");
     let set = |k: &str, f: &str| format!("capture.{k}={}", export.join(f).display());
-    let out = launch(launch_file("dca1000-file.toml"), &from_capture)
+    let out = launch(launch_file(dca_launch), &from_capture)
         .args(["--set", &set("file", "adc_data.bin")])
         .args(["--set", &set("cfg", "profile.cfg")])
         .args(["--set", &set("rf", "radar.toml")])
@@ -507,11 +518,7 @@ fn an_exported_simulated_run_processes_to_the_identical_trajectory() {
     assert_eq!(a.iter().filter(|c| !c.2.is_empty()).count(), 12, "12 cubes");
     assert!(a == b, "identical stamps, configuration ids and samples");
 
-    for file in [
-        "trajectory.tum",
-        "trajectory_odometry.tum",
-        "groundtruth.tum",
-    ] {
+    for file in files {
         let x = std::fs::read(simulated.join(file)).unwrap();
         let y = std::fs::read(from_capture.join(file)).unwrap();
         assert!(x == y, "{file} byte-identical\n{}", logs(&from_capture));
@@ -533,4 +540,34 @@ fn an_exported_simulated_run_processes_to_the_identical_trajectory() {
             _ => assert_eq!(va, vb, "{k}"),
         }
     }
+}
+
+/// The seed-001 pipeline on the simulated warehouse flight (the iwr1443 is an xWR14xx as it
+/// is), and on the same run exported as a TI capture: the same cubes, trajectory and metrics.
+#[test]
+fn an_exported_simulated_run_processes_to_the_identical_trajectory() {
+    assert_exported_run_is_identical(
+        "uav-warehouse-1.toml",
+        "dca1000-file.toml",
+        &[],
+        false,
+        &[
+            "trajectory.tum",
+            "trajectory_odometry.tum",
+            "groundtruth.tum",
+        ],
+    );
+}
+
+/// Seed 000's tracker + ICP on the wheelchair run with its radar re-expressed on the xWR18xx
+/// board (the 79 GHz preset's 12-element row is on no TI board), simulated and exported.
+#[test]
+fn the_wheelchair_run_on_a_ti_board_processes_to_the_identical_trajectory_from_its_capture() {
+    assert_exported_run_is_identical(
+        "wheelchair-1kmh.toml",
+        "dca1000-file-icp.toml",
+        &["--on-board", "xwr18xx"],
+        true,
+        &["trajectory.tum", "groundtruth.tum"],
+    );
 }

@@ -14,6 +14,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use egoradar_types::config::RadarConfig;
 use egoradar_types::frames::TumPose;
 use egoradar_types::msg::ComplexI16;
 
@@ -118,6 +119,46 @@ pub fn cfg_for(
         layout = layout.with_lanes(l)?;
     }
     Ok((device, text, layout))
+}
+
+/// `radar` re-expressed on `device`'s BOOST board, the closest TI radar to one no board
+/// holds: the board's RX (physical RX1.., as many as `radar` has) and TX (TX1.., as many as
+/// `radar` has; the azimuth TX first in the TDM order, as the `iwr1443` preset), waveform, RF
+/// front end and mount unchanged, named `<name>-on-<device>`. A different array: on the
+/// xWR14xx/18xx 3 TX give 8 azimuth and 4 elevated virtual elements at 1.95 mm, not the
+/// 12-element row of `wheelchair-79g`.
+pub fn on_board(radar: &RadarConfig, device: Device) -> Result<RadarConfig, ExportError> {
+    let refuse = |reason: String| {
+        ExportError::Cfg(CfgError::Option {
+            file: "<generated>".into(),
+            option: "radar",
+            reason,
+        })
+    };
+    if radar.n_tx() > device.tx_count() || radar.n_rx() > device.rx_count() {
+        return Err(refuse(format!(
+            "radar `{}` has {} TX and {} RX; the {device} board has {} and {}",
+            radar.name,
+            radar.n_tx(),
+            radar.n_rx(),
+            device.tx_count(),
+            device.rx_count()
+        )));
+    }
+    let mut r = radar.clone();
+    r.tx = (0..radar.n_tx())
+        .filter_map(|k| device.tx_position(k))
+        .collect();
+    r.rx = (0..radar.n_rx())
+        .filter_map(|k| device.rx_position(k))
+        .collect();
+    // Azimuth TX (z = 0) first, then the raised ones, each group in physical order.
+    let mut order: Vec<usize> = (0..r.tx.len()).collect();
+    order.sort_by_key(|&k| (r.tx[k].z_m != 0.0, k));
+    r.tx_order = order;
+    r.name = format!("{}-on-{}", radar.name, device.name());
+    r.validate().map_err(|e| refuse(e.to_string()))?;
+    Ok(r)
 }
 
 /// One TUM line whose numbers read back as the same `f64`s (Rust's shortest round-trip

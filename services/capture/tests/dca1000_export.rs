@@ -4,8 +4,8 @@
 
 use egoradar_capture::dca1000::{open_capture, CaptureOptions};
 use egoradar_capture::dca1000_export::{
-    cfg_for, exact_tum_line, export_simulation, ExportError, ExportOptions, BIN_FILE, CFG_FILE,
-    GROUND_TRUTH_FILE, RADAR_FILE,
+    cfg_for, exact_tum_line, export_simulation, on_board, ExportError, ExportOptions, BIN_FILE,
+    CFG_FILE, GROUND_TRUTH_FILE, RADAR_FILE,
 };
 use egoradar_capture::ti_cfg::{radar_differences, CfgOptions, Device};
 use egoradar_capture::{SimulationConfig, Simulator};
@@ -204,4 +204,37 @@ fn a_waveform_the_cfg_cannot_carry_exactly_is_refused_naming_the_field() {
         differences.iter().any(|d| d.contains("adc_sample_rate_hz")),
         "{differences:?}"
     );
+}
+
+#[test]
+fn the_wheelchair_radar_on_a_ti_board_keeps_its_waveform_and_exports_exactly() {
+    let wheelchair = RadarConfig::preset("wheelchair-79g").unwrap();
+    let r = on_board(&wheelchair, Device::Xwr18xx).unwrap();
+    assert_eq!(r.name, "wheelchair-79g-on-xwr18xx");
+    assert_eq!(r.tx_order, vec![0, 2, 1], "azimuth TX1, TX3 first");
+    assert_eq!(r.azimuth_elements().len(), 8);
+    let diff = radar_differences(&r, &wheelchair).join("\n");
+    for field in [
+        "start_frequency_hz",
+        "bandwidth_hz",
+        "chirp_period_s",
+        "frame_rate_hz",
+        "mount",
+    ] {
+        assert!(!diff.contains(field), "{field} unchanged: {diff}");
+    }
+    // Its 79 GHz waveform is a TI .cfg exactly.
+    let s = sim_pillars(r);
+    let (device, text, _) = cfg_for(&s, &ExportOptions::default()).unwrap();
+    assert_eq!(
+        device,
+        Device::Xwr14xx,
+        "the 14xx and 18xx share the layout"
+    );
+    assert!(text.contains("profileCfg 0 77.20078125 "), "{text}");
+    // The 16xx has two TX.
+    let e = on_board(&wheelchair, Device::Xwr16xx)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("3 TX") && e.contains("xwr16xx"), "{e}");
 }
