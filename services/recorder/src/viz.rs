@@ -34,7 +34,7 @@ pub const BASE_FRAME: &str = "base_link";
 pub const PATH_INTERVAL_NS: u64 = 1_000_000_000;
 pub const PATH_MAX_POSES: usize = 2000;
 /// The range-azimuth grid is resampled onto at most this many Cartesian cells.
-pub const GRID_MAX_CELLS: usize = 65_536;
+pub const GRID_MAX_CELLS: usize = 32_768;
 /// Dynamic range of the range-azimuth image: 255 is the frame's peak, 0 is this far below.
 pub const IMAGE_DYNAMIC_RANGE_DB: f32 = 60.0;
 /// Largest range-azimuth map converted (cells), so a corrupt header cannot ask for gigabytes.
@@ -405,6 +405,8 @@ pub struct Converter {
     flags: BTreeMap<&'static str, u32>,
     health: BTreeMap<String, ProcessHealth>,
     grid: Option<GridTable>,
+    /// The dB values of the last range-azimuth map (reused, so a frame allocates no map).
+    db_scratch: Vec<f32>,
     /// Messages a new split file must repeat to stand alone (the radar mount transform).
     latched: Vec<VizMessage>,
 }
@@ -419,6 +421,7 @@ impl Converter {
             flags: BTreeMap::new(),
             health: BTreeMap::new(),
             grid: None,
+            db_scratch: Vec::new(),
             latched: Vec::new(),
         }
     }
@@ -565,11 +568,9 @@ impl Converter {
             }
             // Raw ADC cubes and descriptors have no Foxglove schema that shows them better than
             // their raw channel; only their flags are logged.
-            topics::Cube::NAME => {
-                self.decode::<topics::Cube>(header, elements, out)?;
-            }
+            topics::Cube::NAME => self.header_only::<topics::Cube>(header, elements, out)?,
             topics::Descriptor::NAME => {
-                self.decode::<topics::Descriptor>(header, elements, out)?;
+                self.header_only::<topics::Descriptor>(header, elements, out)?
             }
             other => return Err(format!("unknown topic `{other}`")),
         }
@@ -590,14 +591,43 @@ impl Converter {
         if s.is_end_of_stream() {
             return Ok(None);
         }
-        let count = s.count as usize;
-        if count > e.len() {
+        check_count(&s, e.len())?;
+        e.truncate(s.count as usize);
+        self.note_flags::<T>(&s, out)?;
+        Ok(Some((h, e)))
+    }
+
+    /// For topics with nothing to draw: check the header and log its flags, without copying
+    /// the elements (a cube is megabytes).
+    fn header_only<T: Topic>(
+        &mut self,
+        header: &[u8],
+        elements: &[u8],
+        out: &mut Vec<VizMessage>,
+    ) -> Result<(), String> {
+        let (h, _) = decode_message::<T>(header, &[])?;
+        let s = *h.stream();
+        let size = core::mem::size_of::<T::Element>();
+        if size == 0 || !elements.len().is_multiple_of(size) {
             return Err(format!(
-                "header counts {count} elements, the message holds {}",
-                e.len()
+                "{} element bytes are not a whole number of {}",
+                elements.len(),
+                T::element_type_name()
             ));
         }
-        e.truncate(count);
+        if s.is_end_of_stream() {
+            return Ok(());
+        }
+        check_count(&s, elements.len() / size)?;
+        self.note_flags::<T>(&s, out)
+    }
+
+    /// Log a change of a topic's flags (set: warning; cleared: info).
+    fn note_flags<T: Topic>(
+        &mut self,
+        s: &StreamHeader,
+        out: &mut Vec<VizMessage>,
+    ) -> Result<(), String> {
         let flags = s.flags & !FLAG_END_OF_STREAM;
         let before = self.flags.insert(T::NAME, flags).unwrap_or(0);
         if flags != before {
@@ -631,7 +661,7 @@ impl Converter {
                 text,
             )?);
         }
-        Ok(Some((h, e)))
+        Ok(())
     }
 
     fn range_azimuth(
@@ -681,21 +711,32 @@ impl Converter {
         }
         let stamp = h.stream.stamp_ns;
         let ts = timestamp(stamp)?;
-        let db = |p: f32| {
+        // dB once per cell, shared by the image and the grid (NaN where there is no power).
+        let mut db = std::mem::take(&mut self.db_scratch);
+        db.clear();
+        db.extend(map.iter().map(|&p| {
             if p > 0.0 && p.is_finite() {
                 10.0 * p.log10()
             } else {
                 f32::NAN
             }
-        };
+        }));
+        let r = self.render_map(g, &db, ts, stamp, out);
+        self.db_scratch = db;
+        r
+    }
 
+    fn render_map(
+        &mut self,
+        g: MapGeometry,
+        db: &[f32],
+        ts: fg::Timestamp,
+        stamp: u64,
+        out: &mut Vec<VizMessage>,
+    ) -> Result<(), String> {
         // B-scope image: top row the farthest range, leftmost column the leftmost azimuth.
-        let peak = map
-            .iter()
-            .copied()
-            .filter(|p| *p > 0.0 && p.is_finite())
-            .fold(f32::NAN, f32::max);
-        let floor = db(peak) - IMAGE_DYNAMIC_RANGE_DB;
+        let peak = db.iter().copied().fold(f32::NAN, f32::max);
+        let floor = peak - IMAGE_DYNAMIC_RANGE_DB;
         let (w, hgt) = (g.n_azimuth, g.n_range);
         let left_is_last = g.azimuth_step > 0.0;
         let mut pixels = vec![0u8; w * hgt];
@@ -703,7 +744,7 @@ impl Converter {
             let r = hgt - 1 - row;
             for (col, px) in line.iter_mut().enumerate() {
                 let a = if left_is_last { w - 1 - col } else { col };
-                let v = (db(map[r * w + a]) - floor) / IMAGE_DYNAMIC_RANGE_DB * 255.0;
+                let v = (db[r * w + a] - floor) / IMAGE_DYNAMIC_RANGE_DB * 255.0;
                 // NaN (no power, or no peak at all) stays 0.
                 *px = if v.is_nan() {
                     0
@@ -735,7 +776,7 @@ impl Converter {
             let v = if i == u32::MAX {
                 f32::NAN
             } else {
-                db(map[i as usize])
+                db[i as usize]
             };
             data.extend_from_slice(&v.to_le_bytes());
         }
@@ -1008,13 +1049,24 @@ impl Converter {
         log(
             stamp_ns,
             fg::log::Level::Error,
-            "egoradar.recorder",
+            // Not `egoradar.recorder`: that is the recorder process's own health.
+            "egoradar.recorder.foxglove",
             format!(
                 "{topic} message {seq}: not converted for Foxglove ({reason}); the raw message \
                  is recorded"
             ),
         )
     }
+}
+
+fn check_count(s: &StreamHeader, held: usize) -> Result<(), String> {
+    if s.count as usize > held {
+        return Err(format!(
+            "header counts {} elements, the message holds {held}",
+            s.count
+        ));
+    }
+    Ok(())
 }
 
 /// Health counters that count loss or trouble (each increase is logged).

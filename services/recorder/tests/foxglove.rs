@@ -128,8 +128,13 @@ fn workload() -> Vec<Raw> {
     out.push(health(1, 0, 0));
     for f in 0..3u64 {
         let t = f * S / 10;
+        // Frame 1's cube is saturated: a warning, then an info when it clears.
+        let mut cube = CubeHeader::default();
+        if f == 1 {
+            cube.stream.flags = FLAG_SATURATED;
+        }
         out.push(raw::<topics::Cube>(
-            CubeHeader::default(),
+            cube,
             &[ComplexI16::new(1, 2); 16],
             t,
             f,
@@ -639,10 +644,20 @@ fn every_foxglove_channel_decodes_with_its_schema_and_values() {
     ));
     assert!(has(
         Level::Error,
-        "egoradar.recorder",
+        "egoradar.recorder.foxglove",
         "/egoradar/radar0/range_azimuth message 3"
     ));
     assert!(!d.logs.iter().any(|l| l.message.contains("cube.received")));
+    assert!(has(
+        Level::Warning,
+        "egoradar.cube",
+        "message 1 (t = 0.100000000 s) flagged saturated"
+    ));
+    assert!(has(
+        Level::Info,
+        "egoradar.cube",
+        "flags saturated cleared at message 2"
+    ));
     assert!(d.logs.iter().all(|l| l.timestamp.is_some()));
 
     // Foxglove messages carry the sensor time of their source as publish time.
@@ -844,4 +859,31 @@ fn the_writer_thread_converts_lossless_writes_and_accounts_for_shed_ones() {
         .filter(|m| m.topic == "/foxglove/radar0/detections")
         .count();
     assert_eq!(fox as u64, s.foxglove_messages);
+}
+
+/// With the `live` feature: the recorder serves the Foxglove channels on a loopback port while
+/// it records, and the file is the same as without the server.
+#[cfg(feature = "live")]
+#[test]
+fn the_live_server_runs_beside_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let sent = workload();
+    let cfg = RecorderConfig {
+        foxglove_live: Some("127.0.0.1:0".into()),
+        ..Default::default()
+    };
+    let (files, stats) = record(&dir.path().join("live"), cfg, &sent);
+    let (plain, plain_stats) = record(&dir.path().join("plain"), RecorderConfig::default(), &sent);
+    assert_eq!(stats.foxglove_messages, plain_stats.foxglove_messages);
+    let a = read_recording(&files[0]).unwrap().messages;
+    let b = read_recording(&plain[0]).unwrap().messages;
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((&x.topic, &x.data), (&y.topic, &y.data));
+    }
+    let remote = RecorderConfig {
+        foxglove_live: Some("0.0.0.0:8765".into()),
+        ..Default::default()
+    };
+    assert!(Recorder::create(&dir.path().join("no"), remote, BTreeMap::new()).is_err());
 }
