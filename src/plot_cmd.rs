@@ -702,7 +702,7 @@ mod tests {
         let e = err(&[m, "-o", o, "--frame", "-6"]);
         assert!(e.contains("frame -6 does not exist"), "{e}");
         let e = err(&[m, "-o", o, "--size", "100x100"]);
-        assert!(e.contains("too small"), "{e}");
+        assert!(e.contains("100x100 px is outside"), "{e}");
         let e = err(&[m, "-o", o, "--sensor", "radar9"]);
         assert!(e.contains("no channels of sensor `radar9`"), "{e}");
         assert!(Cli::try_parse_from(["plot", m, "-o", o, "--size", "big"]).is_err());

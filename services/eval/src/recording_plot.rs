@@ -23,6 +23,8 @@ use std::path::Path;
 /// Smallest figure the panels fit in.
 pub const MIN_WIDTH: u32 = 480;
 pub const MIN_HEIGHT: u32 = 360;
+/// Largest side of a figure (the image is drawn in memory first).
+pub const MAX_SIDE: u32 = 8192;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingPlotError {
@@ -40,8 +42,11 @@ pub enum RecordingPlotError {
     FrameOutOfRange { requested: i64, frames: usize },
     #[error("range-azimuth map: {0}")]
     BadMap(String),
-    #[error("figure size {width}x{height} px is too small (at least {MIN_WIDTH}x{MIN_HEIGHT})")]
-    TooSmall { width: u32, height: u32 },
+    #[error(
+        "figure size {width}x{height} px is outside {MIN_WIDTH}x{MIN_HEIGHT} to \
+         {MAX_SIDE}x{MAX_SIDE}"
+    )]
+    BadSize { width: u32, height: u32 },
     #[error("option `{0}`: {1}")]
     Option(&'static str, String),
     #[error(transparent)]
@@ -408,8 +413,8 @@ pub fn plot_recording(
     opts: &RecordingPlotOptions,
 ) -> Result<RecordingPlotInfo, RecordingPlotError> {
     let (w, h) = (opts.width, opts.height);
-    if w < MIN_WIDTH || h < MIN_HEIGHT {
-        return Err(RecordingPlotError::TooSmall {
+    if w < MIN_WIDTH || h < MIN_HEIGHT || w > MAX_SIDE || h > MAX_SIDE {
+        return Err(RecordingPlotError::BadSize {
             width: w,
             height: h,
         });
@@ -433,9 +438,6 @@ pub fn plot_recording(
             "max_time_diff_s",
             format!("{}", opts.max_time_diff_s),
         ));
-    }
-    if data.estimate.is_empty() && data.ground_truth.is_empty() {
-        return Err(RecordingPlotError::Empty);
     }
     if let Some(ra) = &data.range_azimuth {
         ra.map.validate()?;
@@ -467,6 +469,9 @@ pub fn plot_recording(
         odometry: finite(&data.odometry, "odometry"),
         ..data.clone()
     };
+    if data.estimate.is_empty() && data.ground_truth.is_empty() {
+        return Err(RecordingPlotError::Empty);
+    }
     let (estimate, ground_truth) = (&data.estimate, &data.ground_truth);
     let evaluation: Option<Evaluation> = if ground_truth.is_empty() || estimate.is_empty() {
         None

@@ -285,7 +285,22 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         ..RecordingPlotOptions::default()
     };
     let e = plot_recording(&path, &data, &small).unwrap_err();
-    assert!(e.to_string().contains("100x50 px is too small"), "{e}");
+    assert!(e.to_string().contains("100x50 px is outside"), "{e}");
+    let huge = RecordingPlotOptions {
+        width: 100_000,
+        ..RecordingPlotOptions::default()
+    };
+    assert!(matches!(
+        plot_recording(&path, &data, &huge),
+        Err(RecordingPlotError::BadSize { .. })
+    ));
+    // Poses that are all NaN are no trajectory at all.
+    let mut nan = empty.clone();
+    nan.estimate = vec![pose(0, f64::NAN, 0.0, 0.0)];
+    assert!(matches!(
+        plot_recording(&path, &nan, &opts),
+        Err(RecordingPlotError::Empty)
+    ));
     for bad in [0.0, -3.0, f64::NAN] {
         let o = RecordingPlotOptions {
             db_range: bad,
