@@ -166,6 +166,8 @@ pub fn replay(
 ) -> Result<ReplayStats> {
     let mut publishers: BTreeMap<String, Box<dyn Replayed>> = BTreeMap::new();
     let mut skipped: BTreeMap<String, String> = BTreeMap::new();
+    // The recorder's Foxglove channels are views of the raw ones, for people: not replayed.
+    let mut foxglove_views = 0u64;
     let mut stats = ReplayStats::default();
     let mut failure: Option<anyhow::Error> = None;
     let (mut first_log, start) = (None::<u64>, Instant::now());
@@ -173,6 +175,10 @@ pub fn replay(
     let mut last_stamp = 0u64;
     let report = read_recording_with(&opts.file, |m: RecordedMessage| {
         if failure.is_some() || node.wait(Duration::ZERO).is_err() {
+            return;
+        }
+        if m.topic.starts_with("/foxglove/") {
+            foxglove_views += 1;
             return;
         }
         let Some((rec_sensor, rec_topic)) = parse_service_name(m.topic.trim_start_matches('/'))
@@ -253,6 +259,11 @@ pub fn replay(
     .with_context(|| format!("reading {}", opts.file.display()))?;
     if let Some(e) = failure {
         return Err(e);
+    }
+    if foxglove_views > 0 {
+        tracing::info!(
+            "{foxglove_views} Foxglove view messages not replayed (the raw channels are)"
+        );
     }
     for (topic, why) in &skipped {
         tracing::warn!("skipped {topic}: {why}");
