@@ -1,7 +1,8 @@
 //! `egoradar export-dca1000 LAUNCH --out DIR`: a simulated run of a launch file written as a
 //! TI capture (`adc_data.bin` in the DCA1000 layout, the mmWave SDK `profile.cfg`,
 //! `radar.toml` for what the `.cfg` does not carry, `groundtruth.tum`), and the command that
-//! runs `launch/dca1000-file.toml` on it.
+//! runs `launch/dca1000-file.toml` (or `dca1000-file-icp.toml` for a tracker + ICP pipeline)
+//! on it.
 
 use anyhow::{bail, Context, Result};
 use egoradar_capture::dca1000_export::{export_simulation, on_board, ExportOptions};
@@ -146,9 +147,15 @@ pub fn export(args: &ExportArgs) -> Result<()> {
                 .collect::<String>()
         );
     }
+    // The DCA1000 twin of the launch file's pipeline: seed 000's tracker + ICP, or seed 001's.
+    let dca_launch = if launch.processes.iter().any(|p| p.service == "tracker") {
+        "launch/dca1000-file-icp.toml"
+    } else {
+        "launch/dca1000-file.toml"
+    };
     println!("run it with:");
     println!(
-        "  egoradar launch launch/dca1000-file.toml --set capture.file={} --set capture.cfg={} \
+        "  egoradar launch {dca_launch} --set capture.file={} --set capture.cfg={} \
          --set capture.rf={} --set capture.ground_truth={}",
         abs(&report.bin).display(),
         abs(&report.cfg).display(),

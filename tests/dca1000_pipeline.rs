@@ -474,7 +474,7 @@ fn assert_exported_run_is_identical(
     assert_ok(&out);
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(
-        printed.contains("12 frames of ") && printed.contains("dca1000-file.toml"),
+        printed.contains("12 frames of ") && printed.contains(&format!("launch/{dca_launch} ")),
         "{printed}"
     );
 
