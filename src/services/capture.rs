@@ -741,6 +741,7 @@ fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
         topics,
         remap: Vec::new(),
         speed,
+        progress: false,
     })
 }
 

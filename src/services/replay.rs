@@ -4,7 +4,7 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use egoradar_node::{Pacing, ProcessContext, TopicPublisher};
-use egoradar_recorder::{read_recording_with, ChannelSpec, RecordedMessage};
+use egoradar_recorder::{read_recording_with_progress, ChannelSpec, RecordedMessage};
 use egoradar_types::msg::HasStream;
 use egoradar_types::topics::{
     parse_service_name, visit_topic, Delivery, Health, Topic, TopicVisitor,
@@ -24,6 +24,9 @@ pub struct ReplayOptions {
     pub remap: Vec<(String, String)>,
     /// Recorded pace times this; `None`: as fast as subscribers allow.
     pub speed: Option<f64>,
+    /// Draw a progress bar on the terminal (the `egoradar replay` command; hidden when stderr
+    /// is not a terminal).
+    pub progress: bool,
 }
 
 /// One replayed topic, type-erased.
@@ -172,91 +175,122 @@ pub fn replay(
     let mut failure: Option<anyhow::Error> = None;
     let (mut first_log, start) = (None::<u64>, Instant::now());
     let mut last_report = Instant::now();
+    let mut last_bar = Instant::now();
     let mut last_stamp = 0u64;
-    let report = read_recording_with(&opts.file, |m: RecordedMessage| {
-        if failure.is_some() || node.wait(Duration::ZERO).is_err() {
-            return;
-        }
-        if m.topic.starts_with("/foxglove/") {
-            foxglove_views += 1;
-            return;
-        }
-        let Some((rec_sensor, rec_topic)) = parse_service_name(m.topic.trim_start_matches('/'))
-        else {
-            skipped
-                .entry(m.topic.clone())
-                .or_insert_with(|| "not an egoradar topic".into());
-            return;
-        };
-        let selected = if opts.topics.is_empty() {
-            rec_topic != Health::NAME
-        } else {
-            opts.topics.iter().any(|t| t == rec_topic)
-        };
-        if !selected {
-            return;
-        }
-        let (sensor, topic) = remap(
-            m.topic.trim_start_matches('/'),
-            rec_sensor,
-            rec_topic,
-            &opts.remap,
+    let bar = if opts.progress {
+        let bar = indicatif::ProgressBar::new(0);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} {msg}",
+            )
+            .map_err(|e| anyhow!("progress bar template: {e}"))?,
         );
-        let key = format!("{sensor}/{topic}");
-        if !publishers.contains_key(&key) {
-            let made = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
-                .map_err(|e| anyhow!("{}: {e}", m.topic))
-                .and_then(|spec| {
-                    visit_topic(
-                        &topic,
-                        MakePublisher {
-                            node,
-                            sensor: &sensor,
-                            pacing: ctx.pacing,
-                            recorded: &spec,
-                        },
-                    )
-                    .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
-                });
-            match made {
-                Ok(p) => {
-                    publishers.insert(key.clone(), p);
+        bar
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let on_progress = |read: u64, total: u64| {
+        bar.set_length(total);
+        bar.set_position(read);
+    };
+    let report = read_recording_with_progress(
+        &opts.file,
+        |m: RecordedMessage| {
+            if failure.is_some() || node.wait(Duration::ZERO).is_err() {
+                return;
+            }
+            if m.topic.starts_with("/foxglove/") {
+                foxglove_views += 1;
+                return;
+            }
+            let Some((rec_sensor, rec_topic)) = parse_service_name(m.topic.trim_start_matches('/'))
+            else {
+                skipped
+                    .entry(m.topic.clone())
+                    .or_insert_with(|| "not an egoradar topic".into());
+                return;
+            };
+            let selected = if opts.topics.is_empty() {
+                rec_topic != Health::NAME
+            } else {
+                opts.topics.iter().any(|t| t == rec_topic)
+            };
+            if !selected {
+                return;
+            }
+            let (sensor, topic) = remap(
+                m.topic.trim_start_matches('/'),
+                rec_sensor,
+                rec_topic,
+                &opts.remap,
+            );
+            let key = format!("{sensor}/{topic}");
+            if !publishers.contains_key(&key) {
+                let made = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
+                    .map_err(|e| anyhow!("{}: {e}", m.topic))
+                    .and_then(|spec| {
+                        visit_topic(
+                            &topic,
+                            MakePublisher {
+                                node,
+                                sensor: &sensor,
+                                pacing: ctx.pacing,
+                                recorded: &spec,
+                            },
+                        )
+                        .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
+                    });
+                match made {
+                    Ok(p) => {
+                        publishers.insert(key.clone(), p);
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        return;
+                    }
                 }
-                Err(e) => {
-                    failure = Some(e);
+            }
+            if let Some(speed) = opts.speed {
+                let t0 = *first_log.get_or_insert(m.log_time);
+                let due =
+                    Duration::from_secs_f64(m.log_time.saturating_sub(t0) as f64 * 1e-9 / speed);
+                if let Some(wait) = due.checked_sub(start.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+            }
+            for p in publishers.values() {
+                p.refresh();
+            }
+            if let Some(p) = publishers.get_mut(&key) {
+                if let Err(e) = p.publish(&m.data, m.publish_time) {
+                    failure = Some(e.context(format!("{} message {}", m.topic, m.sequence)));
                     return;
                 }
             }
-        }
-        if let Some(speed) = opts.speed {
-            let t0 = *first_log.get_or_insert(m.log_time);
-            let due = Duration::from_secs_f64(m.log_time.saturating_sub(t0) as f64 * 1e-9 / speed);
-            if let Some(wait) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
+            last_stamp = last_stamp.max(m.publish_time);
+            stats.messages += 1;
+            *stats.per_topic.entry(key).or_default() += 1;
+            if last_bar.elapsed() >= Duration::from_millis(200) {
+                last_bar = Instant::now();
+                bar.set_message(format!(
+                    "{} messages, {:.1} s of sensor time",
+                    stats.messages,
+                    last_stamp as f64 * 1e-9
+                ));
             }
-        }
-        for p in publishers.values() {
-            p.refresh();
-        }
-        if let Some(p) = publishers.get_mut(&key) {
-            if let Err(e) = p.publish(&m.data, m.publish_time) {
-                failure = Some(e.context(format!("{} message {}", m.topic, m.sequence)));
-                return;
+            if last_report.elapsed() >= Duration::from_secs(2) {
+                last_report = Instant::now();
+                tracing::info!(
+                    "replayed {} messages ({:.1} s of sensor time)",
+                    stats.messages,
+                    last_stamp as f64 * 1e-9
+                );
             }
-        }
-        last_stamp = last_stamp.max(m.publish_time);
-        stats.messages += 1;
-        *stats.per_topic.entry(key).or_default() += 1;
-        if last_report.elapsed() >= Duration::from_secs(2) {
-            last_report = Instant::now();
-            tracing::info!(
-                "replayed {} messages ({:.1} s of sensor time)",
-                stats.messages,
-                last_stamp as f64 * 1e-9
-            );
-        }
-    })
+        },
+        on_progress,
+    )
     .with_context(|| format!("reading {}", opts.file.display()))?;
+    bar.finish_and_clear();
     if let Some(e) = failure {
         return Err(e);
     }
@@ -328,6 +362,7 @@ pub fn run_cli(
         } else {
             Some(speed.unwrap_or(1.0))
         },
+        progress: true,
     };
     let stats = replay(&ctx, &node, &opts)?;
     println!(

@@ -137,8 +137,7 @@ impl RecorderConfig {
             if !cfg!(feature = "live") {
                 return bad(
                     "foxglove_live",
-                    "this build has no live server (build egoradar with `--features live`)"
-                        .into(),
+                    "this build has no live server (build egoradar with `--features live`)".into(),
                 );
             }
         }

@@ -209,7 +209,17 @@ fn inflate(decoder: impl Read, size: u64) -> Result<Vec<u8>, String> {
 /// stays empty; `message_count` counts them.
 pub fn read_recording_with(
     path: &Path,
+    on_message: impl FnMut(RecordedMessage),
+) -> Result<ReadReport, RecorderError> {
+    read_recording_with_progress(path, on_message, |_, _| {})
+}
+
+/// [`read_recording_with`], also telling `on_progress(bytes_read, file_bytes)` after each
+/// record (for a progress bar).
+pub fn read_recording_with_progress(
+    path: &Path,
     mut on_message: impl FnMut(RecordedMessage),
+    mut on_progress: impl FnMut(u64, u64),
 ) -> Result<ReadReport, RecorderError> {
     let io_err = |e| RecorderError::io(path, e);
     let file = File::open(path).map_err(io_err)?;
@@ -287,6 +297,7 @@ pub fn read_recording_with(
             LinearReadEvent::Record { opcode, data } => {
                 let at = sound;
                 sound += 9 + data.len() as u64;
+                on_progress(sound, file_len);
                 let record = match mcap::parse_record(opcode, data) {
                     Ok(r) => r,
                     Err(e) if !seen_header => {
