@@ -352,11 +352,21 @@ fn parse_dca1000_udp(mut section: toml::Table) -> Result<Dca1000UdpSettings> {
     let start_timeout = take_seconds(&mut section, "start_timeout_s")?.filter(|d| !d.is_zero());
     let max_frames = take_count(&mut section, "max_frames", 1)?.map(|n| n as u64);
     let window_frames = take_count(&mut section, "window_frames", 1)?.unwrap_or(2) as usize;
+    // Each slot holds a whole frame (about 1.5 MB on an IWR1443): bounded so that a typo is an
+    // error, not an allocation that takes the machine's memory.
+    if window_frames > 64 {
+        bail!("capture.window_frames = {window_frames}: at most 64 frames are reassembled at once");
+    }
     let packet_bytes = take_count(&mut section, "packet_bytes", 1)?.map(|n| n as usize);
     if let Some(n) = packet_bytes.filter(|n| *n > MAX_PAYLOAD) {
         bail!("capture.packet_bytes = {n}: a DCA1000 packet carries at most {MAX_PAYLOAD} bytes");
     }
     let queue_frames = take_count(&mut section, "queue_frames", 1)?.unwrap_or(32) as usize;
+    if queue_frames > 4096 {
+        bail!(
+            "capture.queue_frames = {queue_frames}: at most 4096 frames can wait for the pipeline"
+        );
+    }
     let recv_buffer_bytes =
         take_count(&mut section, "recv_buffer_bytes", 1)?.unwrap_or(8 << 20) as usize;
     if let Some(k) = section.keys().next() {
@@ -432,6 +442,7 @@ fn receive_loop(
         }
         let frame = receiver.try_next_frame(poll)?;
         *shared.stats.lock().unwrap_or_else(|e| e.into_inner()) = receiver.stats();
+        shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
         match frame {
             Some(f) => match queue.try_send(f) {
                 Ok(()) => {}
@@ -472,6 +483,8 @@ fn receive_loop(
                         }
                     }
                     *shared.stats.lock().unwrap_or_else(|e| e.into_inner()) = receiver.stats();
+                    shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
+                    shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
                     return Ok(StreamEnd::Idle);
                 }
                 Some(_) => {}
@@ -485,6 +498,8 @@ fn receive_loop(
 struct UdpShared {
     stop: std::sync::atomic::AtomicBool,
     dropped: std::sync::atomic::AtomicU64,
+    /// Datagrams from another sender than the board, dropped.
+    foreign: std::sync::atomic::AtomicU64,
     stats: std::sync::Mutex<UdpStats>,
 }
 
@@ -492,6 +507,7 @@ struct UdpShared {
 fn udp_counters(
     stats: &UdpStats,
     dropped: u64,
+    foreign: u64,
     published: &UdpPublished,
 ) -> Vec<(&'static str, u64)> {
     vec![
@@ -509,6 +525,7 @@ fn udp_counters(
         ("udp.frames_incomplete", stats.frames_incomplete),
         ("udp.frames_missing", stats.frames_missing),
         ("udp.frames_dropped", dropped),
+        ("udp.foreign_datagrams", foreign),
     ]
 }
 
@@ -610,7 +627,12 @@ fn run_dca1000_udp(settings: Dca1000UdpSettings) -> Result<()> {
                 }
                 config.update_connections();
                 let stats = *shared.stats.lock().unwrap_or_else(|e| e.into_inner());
-                let extra = udp_counters(&stats, shared.dropped.load(Relaxed), &published);
+                let extra = udp_counters(
+                    &stats,
+                    shared.dropped.load(Relaxed),
+                    shared.foreign.load(Relaxed),
+                    &published,
+                );
                 health.tick(&[&cube as &dyn Counters, &ground_truth], &extra)?;
             }
         };
@@ -625,7 +647,7 @@ fn run_dca1000_udp(settings: Dca1000UdpSettings) -> Result<()> {
     // The final counters go out before the end of stream, while the recorder still listens.
     let stats = *shared.stats.lock().unwrap_or_else(|e| e.into_inner());
     let dropped = shared.dropped.load(Relaxed);
-    let counters = udp_counters(&stats, dropped, &published);
+    let counters = udp_counters(&stats, dropped, shared.foreign.load(Relaxed), &published);
     health.report(&[&cube as &dyn Counters, &ground_truth], &counters)?;
     let end_stamp = last_index.map_or(0, |k| frame_stamp_ns(&radar, k + 1));
     cube.end_of_stream(end_stamp)?;

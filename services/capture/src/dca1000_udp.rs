@@ -577,10 +577,11 @@ pub struct Dca1000UdpReceiver {
     buf: Vec<u8>,
     idle_timeout: Duration,
     poll_interval: Duration,
-    /// When the last datagram (of any kind) arrived.
+    /// When the last datagram with new data arrived.
     last_datagram: Option<Instant>,
     /// Where the first datagram came from (the DCA1000 sends from 192.168.33.180).
     peer: Option<SocketAddr>,
+    foreign_datagrams: u64,
 }
 
 impl Dca1000UdpReceiver {
@@ -629,6 +630,7 @@ impl Dca1000UdpReceiver {
             poll_interval,
             last_datagram: None,
             peer: None,
+            foreign_datagrams: 0,
         })
     }
 
@@ -637,9 +639,14 @@ impl Dca1000UdpReceiver {
         self.last_datagram.map(|t| t.elapsed())
     }
 
-    /// The sender of the first datagram.
+    /// The sender of the first datagram: the board; datagrams from anyone else are dropped.
     pub fn peer(&self) -> Option<SocketAddr> {
         self.peer
+    }
+
+    /// Datagrams dropped because they came from another sender than the board.
+    pub fn foreign_datagrams(&self) -> u64 {
+        self.foreign_datagrams
     }
 
     /// End of stream: emit every frame still being assembled ([`Reassembler::finish`]);
@@ -663,12 +670,32 @@ impl Dca1000UdpReceiver {
             }
             match self.socket.recv_from(&mut self.buf) {
                 Ok((n, from)) => {
-                    self.last_datagram = Some(Instant::now());
-                    if self.peer.is_none() {
-                        tracing::info!(%from, local = %self.addr, "first DCA1000 datagram");
-                        self.peer = Some(from);
+                    match self.peer {
+                        None => {
+                            tracing::info!(%from, local = %self.addr, "first DCA1000 datagram");
+                            self.peer = Some(from);
+                        }
+                        // One board per stream: anything else on the port is not its data.
+                        Some(p) if p != from => {
+                            self.foreign_datagrams += 1;
+                            if self.foreign_datagrams == 1 {
+                                tracing::warn!(%from, board = %p, "datagrams from a second sender are dropped");
+                            }
+                            continue;
+                        }
+                        Some(_) => {}
                     }
-                    let _ = self.reassembler.push(&self.buf[..n]);
+                    let before = self.reassembler.stats();
+                    let accepted = self.reassembler.push(&self.buf[..n]).is_ok() && {
+                        let after = self.reassembler.stats();
+                        after.late == before.late && after.duplicates == before.duplicates
+                    };
+                    // Only new data keeps the stream alive: a board re-armed mid-run (its byte
+                    // count back at 0) sends nothing but late packets, and the stream must
+                    // then end on the idle timeout rather than wait for ever.
+                    if accepted {
+                        self.last_datagram = Some(Instant::now());
+                    }
                 }
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}

@@ -260,3 +260,57 @@ fn wholly_missing_frames_are_counted_not_emitted_and_jumps_are_refused() {
     );
     assert_eq!(st.packets_lost, 12);
 }
+
+/// The board is the first sender: datagrams from anyone else on the port are dropped and
+/// counted. A board re-armed mid-run (byte count back at 0) sends only late packets: they keep
+/// nothing alive, and the stream ends on the idle timeout instead of waiting for ever.
+#[test]
+fn a_second_sender_is_ignored_and_a_restarted_stream_ends_on_the_idle_timeout() {
+    let frame_bytes = 4096;
+    let mut cfg = UdpReceiverConfig::new(frame_bytes);
+    cfg.idle_timeout = Duration::from_millis(300);
+    let mut rx = Dca1000UdpReceiver::bind("127.0.0.1:0", cfg).unwrap();
+    let addr = rx.local_addr().unwrap();
+    let stream: Vec<u8> = (0..3 * frame_bytes).map(|i| (i % 251) as u8).collect();
+    let board = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for d in packetize(&stream, 1024) {
+        board.send_to(&d, addr).unwrap();
+    }
+    // The stranger's data would overwrite frame 1 if it were taken.
+    for d in packetize(&vec![0xEE; frame_bytes], 1024) {
+        stranger.send_to(&d, addr).unwrap();
+    }
+    let mut frames = Vec::new();
+    let sender = std::thread::spawn(move || {
+        // Re-armed: frame 0's bytes again, for ten times the idle timeout.
+        let replay = packetize(&stream[..frame_bytes], 1024);
+        let until = std::time::Instant::now() + Duration::from_secs(3);
+        while std::time::Instant::now() < until {
+            for d in &replay {
+                let _ = board.send_to(d, addr);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    });
+    let started = std::time::Instant::now();
+    while let Some(f) = rx.next_frame().unwrap() {
+        assert!(
+            !f.data.iter().all(|&b| b == 0xEE),
+            "a stranger's datagrams were taken"
+        );
+        frames.push(f.index);
+    }
+    // Ended on the idle timeout, while the re-armed board was still sending.
+    assert!(
+        started.elapsed() < Duration::from_millis(2000),
+        "{:?}",
+        started.elapsed()
+    );
+    let stats = rx.stats();
+    sender.join().unwrap();
+    assert_eq!(frames, vec![0, 1, 2]);
+    assert_eq!(rx.foreign_datagrams(), 4);
+    // Its packets repeat old sequence numbers and byte counts: duplicates or late, never new.
+    assert!(stats.late + stats.duplicates > 0);
+}
