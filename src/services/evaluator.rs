@@ -21,7 +21,9 @@ pub struct Settings {
 
 /// What counts as a true revisit when the descriptors are scored: ground-truth poses within
 /// this distance and yaw (the loop edges' check uses the same), and δ below the loop
-/// detector's threshold, frames at least its `min_gap` apart.
+/// detector's default threshold, frames at least its default `min_gap` apart. A launch file
+/// that changes the optimiser's `loops` sets these too (`evaluator.revisit.threshold`); the
+/// values used are written beside the score.
 #[derive(Debug, Clone, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct RevisitSettings {
@@ -154,11 +156,8 @@ pub fn run(settings: Settings) -> Result<()> {
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
     let mut json = serde_json::to_value(&evaluation.metrics)?;
     if let Some(score) = score_descriptors(&gt, &descriptors, &settings.revisit)? {
-        tracing::info!(
-            "descriptor: {} true revisits among {} frame pairs; precision {:.3}, recall {:.3} at delta < {}, average precision {:.3}",
-            score.revisits, score.pairs, score.precision, score.recall, settings.revisit.threshold, score.average_precision
-        );
-        json["descriptor_revisit"] = serde_json::to_value(score)?;
+        tracing::info!("descriptor against ground truth: {score}");
+        json["descriptor_revisit"] = score;
     }
     if has_map {
         // Seed 001's table: loop closures, and yaw ATE before (odometry) and after them.
@@ -194,30 +193,42 @@ pub fn run(settings: Settings) -> Result<()> {
 }
 
 /// The descriptors of the frames that have a ground-truth pose, scored as revisit detectors;
-/// `None` when the run has no descriptors.
+/// `None` when the run has no descriptors. All pairs cost O(n²): a run longer than
+/// `MAX_SCORED_FRAMES` is scored on every k-th frame (said in the result).
 fn score_descriptors(
     gt: &[TumPose],
     descriptors: &BTreeMap<u64, Vec<f32>>,
     cfg: &RevisitSettings,
-) -> Result<Option<egoradar_optimiser::RevisitScore>> {
+) -> Result<Option<serde_json::Value>> {
+    const MAX_SCORED_FRAMES: usize = 4000;
     let by_stamp: BTreeMap<u64, &TumPose> = gt.iter().map(|p| (p.stamp_ns, p)).collect();
-    let (mut descs, mut poses) = (Vec::new(), Vec::new());
-    for (stamp, d) in descriptors {
-        if let Some(p) = by_stamp.get(stamp) {
-            descs.push(d.as_slice());
-            poses.push([p.x, p.y, p.yaw]);
-        }
-    }
-    if descs.is_empty() {
+    let with_truth: Vec<(&Vec<f32>, &TumPose)> = descriptors
+        .iter()
+        .filter_map(|(stamp, d)| by_stamp.get(stamp).map(|p| (d, *p)))
+        .collect();
+    if with_truth.is_empty() {
         return Ok(None);
     }
+    let stride = with_truth.len().div_ceil(MAX_SCORED_FRAMES);
+    let (descs, poses): (Vec<&[f32]>, Vec<[f64; 3]>) = with_truth
+        .iter()
+        .step_by(stride)
+        .map(|(d, p)| (d.as_slice(), [p.x, p.y, p.yaw]))
+        .unzip();
     let score = revisit_precision_recall(
         &descs,
         &poses,
         cfg.threshold,
-        cfg.min_gap,
+        cfg.min_gap.div_ceil(stride),
         cfg.radius_m,
         cfg.max_yaw_deg.to_radians(),
     )?;
-    Ok(Some(score))
+    let mut json = serde_json::to_value(score)?;
+    json["threshold"] = cfg.threshold.into();
+    json["min_gap_frames"] = cfg.min_gap.into();
+    json["radius_m"] = cfg.radius_m.into();
+    json["max_yaw_deg"] = cfg.max_yaw_deg.into();
+    json["frames_scored"] = descs.len().into();
+    json["frame_stride"] = stride.into();
+    Ok(Some(json))
 }

@@ -527,6 +527,8 @@ impl Scan {
         self.stamp_ns = stamp_ns;
         self.stride = na + 1;
         self.grid.resize((nr + 1) * (na + 1) + GRID_PAD, 0.0);
+        // A reloaded scan of another shape leaves old values behind the new cells.
+        self.grid[(nr + 1) * (na + 1)..].fill(0.0);
         self.scratch.resize(na.max(self.scratch.len()), 0.0);
         self.non_finite = power.iter().filter(|p| !p.is_finite()).count();
 
@@ -2068,17 +2070,27 @@ mod tests {
         (ratio / n as f64, (sq / n as f64).sqrt())
     }
 
-    /// Diagnostic (not a check): how much an element pattern fixed in the radar frame
-    /// shrinks pure turns on synthetic scans. `cargo test --release -p egoradar-matcher
-    /// --lib turn_bias -- --ignored --nocapture`.
+    /// The known bias behind the warehouse flights' turn underestimate: an element pattern
+    /// fixed in the radar frame shrinks pure turns on synthetic scans (measured with 64
+    /// scenes: ×1.007 without a pattern, ×0.969 with cos², ×0.944 with cos⁴). Slow (a few
+    /// hundred grid searches), so on demand: `cargo test --release -p egoradar-matcher --lib
+    /// turn_bias -- --ignored --nocapture`. When a fix lands, the bounds below tighten.
     #[test]
-    #[ignore = "diagnostic: prints turn ratios, asserts nothing"]
+    #[ignore = "slow: a few hundred grid searches; documents a known bias"]
     fn turn_bias_from_an_element_pattern() {
         let cfg = GridSearchConfig::default();
-        for q in [0.0, 2.0, 4.0] {
-            let (ratio, rms) = turn_ratio(q, &cfg, 64);
-            println!("two-way cos^{q} pattern: estimated / true turn {ratio:.4}, rms {rms:.3}°");
-        }
+        let ratios: Vec<f64> = [0.0, 2.0, 4.0]
+            .iter()
+            .map(|&q| {
+                let (ratio, rms) = turn_ratio(q, &cfg, 64);
+                println!(
+                    "two-way cos^{q} pattern: estimated / true turn {ratio:.4}, rms {rms:.3}°"
+                );
+                ratio
+            })
+            .collect();
+        assert!((ratios[0] - 1.0).abs() < 0.02, "no pattern: {}", ratios[0]);
+        assert!(ratios[1] < ratios[0] && ratios[2] < ratios[1], "{ratios:?}");
     }
 
     #[test]

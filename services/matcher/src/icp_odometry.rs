@@ -129,11 +129,11 @@ pub struct MatchOutput {
     pub used_track_ids: bool,
 }
 
-/// A frame to match later frames against, and the platform's pose when it was taken.
+/// A frame to match later frames against. Poses are kept relative to it: the platform's
+/// pose in `odom` is the integrator's, which composes the chosen steps.
 #[derive(Debug, Clone, Default)]
 struct Keyframe {
     frame: Frame,
-    pose: Se2,
     /// The current frame's pose relative to the keyframe's, and its covariance.
     rel: Se2,
     rel_cov: Matrix3<f64>,
@@ -445,10 +445,8 @@ impl IcpOdometry {
             }
         }
         if !keep {
-            let pose = self.odo.pose().compose(&chosen);
             let kf = self.keyframe.get_or_insert_with(Keyframe::default);
             kf.frame.clone_from(frame);
-            kf.pose = pose;
             kf.rel = Se2::IDENTITY;
             kf.rel_cov = Matrix3::zeros();
             kf.age = 0;

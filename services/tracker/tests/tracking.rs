@@ -329,7 +329,7 @@ fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
 }
 
 /// A drone turning at 20 °/s while flying 1 m/s past six posts: the posts sweep across the
-/// field of view on arcs. (Returns the fewest posts confirmed over the last 30 frames and the
+/// field of view on arcs. (Returns the fewest posts confirmed from frame 8 on and the
 /// largest error of a confirmed track against its post.)
 fn turning_run(ego_rotation: bool) -> (usize, f64) {
     let posts = [
