@@ -25,6 +25,7 @@
 //! the mount.
 
 use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
+use crate::keyframe::{compose_with_covariance, fuse_measurement, KeyframeConfig};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{
     Detection, RangeAzimuthHeader, AZIMUTH_GRID_UNIFORM_ANGLE, AZIMUTH_GRID_UNIFORM_SINE,
@@ -862,6 +863,15 @@ impl<'a> View<'a> {
     }
 }
 
+/// What the coarse score surface says about its best candidate.
+#[derive(Debug, Clone, Copy)]
+struct CoarsePeak {
+    best: f32,
+    contrast: f64,
+    second: Option<f32>,
+    on_edge: bool,
+}
+
 /// How much lower than the best grid score the fitted peak may score and still be kept.
 const REFINE_TOLERANCE: f64 = 2e-3;
 
@@ -978,6 +988,33 @@ impl GridMatcher {
         curr: &Scan,
         initial: Se2,
     ) -> GridResult {
+        self.search(prev, prev_keypoints, curr, initial, true)
+    }
+
+    /// Only the fine stage, around `initial` (re-centred as in [`GridMatcher::match_scans`]):
+    /// for a match whose motion is already known to within the fine grid, such as a frame
+    /// against its keyframe predicted by the frame-to-frame steps. A tenth of the cost of the
+    /// full search. Without the coarse surface there is no flatness or ambiguity test: the
+    /// caller's prediction gates the result instead; a best still on the fine grid's edge is
+    /// [`GridStatus::AtSearchBoundary`].
+    pub fn refine_scans(
+        &mut self,
+        prev: &Scan,
+        prev_keypoints: &[Detection],
+        curr: &Scan,
+        initial: Se2,
+    ) -> GridResult {
+        self.search(prev, prev_keypoints, curr, initial, false)
+    }
+
+    fn search(
+        &mut self,
+        prev: &Scan,
+        prev_keypoints: &[Detection],
+        curr: &Scan,
+        initial: Se2,
+        with_coarse: bool,
+    ) -> GridResult {
         let initial = if [initial.x, initial.y, initial.yaw]
             .iter()
             .all(|v| v.is_finite())
@@ -1001,35 +1038,36 @@ impl GridMatcher {
         let s0 = radar_step(&mount, &initial);
         let view = View::new(curr);
 
-        // Coarse search.
-        let mut coarse = std::mem::take(&mut self.coarse);
-        self.evaluate(
-            &mut coarse,
-            view,
-            self.cfg.coarse,
-            [s0.x, s0.y, s0.yaw],
-            min_n,
-        );
-        let mut scored = coarse.scores.len() as u32;
-        let Some((cb, cbest)) = coarse.best() else {
+        // Coarse search: its surface also tells a flat or ambiguous match.
+        let mut scored = 0;
+        let mut coarse_peak = None;
+        let mut centre = [s0.x, s0.y, s0.yaw];
+        if with_coarse {
+            let mut coarse = std::mem::take(&mut self.coarse);
+            self.evaluate(&mut coarse, view, self.cfg.coarse, centre, min_n);
+            scored = coarse.scores.len() as u32;
+            let Some((cb, cbest)) = coarse.best() else {
+                self.coarse = coarse;
+                let mut r = GridResult::failed(prev, curr, initial, GridStatus::NoOverlap);
+                r.keypoints_used = keypoints as u32;
+                r.samples = n_samples as u32;
+                r.candidates_scored = scored;
+                return r;
+            };
+            let ci = coarse.coords(cb);
+            let median = self.median_score(&coarse.scores);
+            coarse_peak = Some(CoarsePeak {
+                best: cbest,
+                contrast: (cbest - median) as f64,
+                second: self.second_peak(&coarse, ci),
+                on_edge: coarse.on_edge(ci),
+            });
+            centre = coarse.candidate(ci);
             self.coarse = coarse;
-            let mut r = GridResult::failed(prev, curr, initial, GridStatus::NoOverlap);
-            r.keypoints_used = keypoints as u32;
-            r.samples = n_samples as u32;
-            r.candidates_scored = scored;
-            return r;
-        };
-        let ci = coarse.coords(cb);
-        let median = self.median_score(&coarse.scores);
-        let contrast = (cbest - median) as f64;
-        let second = self.second_peak(&coarse, ci);
-        let coarse_edge = coarse.on_edge(ci);
-        let coarse_best = coarse.candidate(ci);
-        self.coarse = coarse;
+        }
 
         // Fine search, re-centred while its best sits on its edge.
         let mut fine = std::mem::take(&mut self.fine);
-        let mut centre = coarse_best;
         let mut fb;
         let mut recentres = 0;
         loop {
@@ -1094,19 +1132,24 @@ impl GridMatcher {
             None => status = GridStatus::PoorlyConstrained,
         }
         let overlap = self.overlap(view, best);
-        self.fine = fine;
 
         if best_score < self.cfg.min_score {
             status = GridStatus::LowScore;
-        } else if contrast < self.cfg.min_contrast {
-            status = GridStatus::Flat;
-        } else if second
-            .is_some_and(|s| ((cbest - s) as f64) < self.cfg.ambiguity_margin * contrast)
-        {
-            status = GridStatus::Ambiguous;
-        } else if coarse_edge {
+        } else if let Some(c) = &coarse_peak {
+            if c.contrast < self.cfg.min_contrast {
+                status = GridStatus::Flat;
+            } else if c
+                .second
+                .is_some_and(|s| ((c.best - s) as f64) < self.cfg.ambiguity_margin * c.contrast)
+            {
+                status = GridStatus::Ambiguous;
+            } else if c.on_edge {
+                status = GridStatus::AtSearchBoundary;
+            }
+        } else if fine.on_edge(fi) {
             status = GridStatus::AtSearchBoundary;
         }
+        self.fine = fine;
 
         let radar = Se2 {
             x: best[0],
@@ -1130,8 +1173,8 @@ impl GridMatcher {
             } else {
                 0.0
             },
-            contrast: contrast.max(0.0),
-            second_score: second.map_or(-1.0, |s| s as f64),
+            contrast: coarse_peak.map_or(0.0, |c| c.contrast.max(0.0)),
+            second_score: coarse_peak.and_then(|c| c.second).map_or(-1.0, |s| s as f64),
             keypoints_used: keypoints as u32,
             samples: n_samples as u32,
             samples_overlapping: overlap,
@@ -1512,6 +1555,20 @@ pub struct GridOdometryConfig {
     pub constant_velocity_prior: bool,
     /// Fuse the ego-velocity measured by the keypoints' Doppler into each step.
     pub doppler: DopplerConfig,
+    /// Match each frame against a keyframe too ([`crate::keyframe`]), with the fine grid
+    /// only, around the pose the frame-to-frame steps predict.
+    pub keyframe: KeyframeConfig,
+}
+
+/// The grid search's keyframe defaults: the scene a radar map shows changes faster than
+/// the set of tracked pillars, so keyframes are replaced sooner than ICP's.
+pub fn grid_keyframe_default() -> KeyframeConfig {
+    KeyframeConfig {
+        enabled: true,
+        max_frames: 20,
+        min_shared_fraction: 0.7,
+        max_disagreement_sigma: 5.0,
+    }
 }
 
 /// Ego-velocity from the Doppler of the keypoints (they come from the range-Doppler map, so
@@ -1669,6 +1726,7 @@ impl Default for GridOdometryConfig {
             odometry: OdometryConfig::default(),
             constant_velocity_prior: true,
             doppler: DopplerConfig::default(),
+            keyframe: grid_keyframe_default(),
         }
     }
 }
@@ -1679,6 +1737,8 @@ pub enum GridError {
     Config(#[from] GridConfigError),
     #[error("odometry configuration field `{0}`: {1}")]
     Odometry(&'static str, String),
+    #[error("keyframe configuration field `{0}`: {1}")]
+    Keyframe(&'static str, String),
     #[error(transparent)]
     Scan(#[from] ScanError),
     #[error("frame time went backwards: {now_ns} ns after {last_ns} ns")]
@@ -1707,6 +1767,19 @@ pub struct GridOdometry {
     /// Doppler velocity of the previous frame (radar frame), when it had one.
     prev_velocity: Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)>,
     doppler_fused: u64,
+    keyframe: Option<GridKeyframe>,
+    keyframes: u64,
+}
+
+/// A scan later frames are matched against, and the current frame's pose relative to it.
+#[derive(Debug, Clone)]
+struct GridKeyframe {
+    scan: Scan,
+    keypoints: Vec<Detection>,
+    rel: Se2,
+    rel_cov: Matrix3<f64>,
+    /// Frames matched against it so far.
+    age: u32,
 }
 
 impl GridOdometry {
@@ -1715,6 +1788,9 @@ impl GridOdometry {
         cfg.odometry
             .validate()
             .map_err(|(f, r)| GridError::Odometry(f, r))?;
+        cfg.keyframe
+            .validate()
+            .map_err(|(f, r)| GridError::Keyframe(f, r))?;
         if !(mount.x.is_finite() && mount.y.is_finite() && mount.yaw.is_finite()) {
             return Err(ScanError::Geometry {
                 field: "mount",
@@ -1734,6 +1810,8 @@ impl GridOdometry {
             prev_keypoints: Vec::new(),
             prev_velocity: None,
             doppler_fused: 0,
+            keyframe: None,
+            keyframes: 0,
         })
     }
 
@@ -1749,6 +1827,10 @@ impl GridOdometry {
     /// Steps that had the Doppler velocity fused in.
     pub fn doppler_fused(&self) -> u64 {
         self.doppler_fused
+    }
+    /// Keyframes taken so far.
+    pub fn keyframes(&self) -> u64 {
+        self.keyframes
     }
 
     /// One frame: its range-azimuth map and keypoints. `None` for the first frame.
@@ -1807,13 +1889,90 @@ impl GridOdometry {
         if !grid.is_valid() {
             tracing::debug!(status = ?grid.status, score = grid.score, keypoints = grid.keypoints_used, "grid-search step invalid, constant-velocity fallback");
         }
-        let odometry = self.odo.integrate(&grid.step_estimate());
+        let mut estimate = grid.step_estimate();
+        if !grid.is_valid() {
+            self.keyframe = None;
+        } else if self.cfg.keyframe.enabled {
+            estimate.step = self.keyframe_step(&curr, keypoints, grid.step, &grid.covariance);
+        }
+        let odometry = self.odo.integrate(&estimate);
         self.spare = Some(prev);
         self.prev = Some(curr);
         self.prev_keypoints.clear();
         self.prev_keypoints.extend_from_slice(keypoints);
         self.prev_velocity = velocity;
         Ok(Some(GridMatchOutput { odometry, grid }))
+    }
+
+    /// The step to `curr`: the frame-to-frame `step` (covariance `cov`) fused with the fine
+    /// match of `curr` against the keyframe, predicted by the steps since it. Replaces the
+    /// keyframe when it is too old, too little of it is still in view, or its match failed
+    /// or disagreed.
+    fn keyframe_step(
+        &mut self,
+        curr: &Scan,
+        keypoints: &[Detection],
+        step: Se2,
+        cov: &Matrix3<f64>,
+    ) -> Se2 {
+        let kcfg = &self.cfg.keyframe;
+        let mut chosen = step;
+        let mut keep = false;
+        if let Some(kf) = self.keyframe.as_mut().filter(|kf| kf.age < kcfg.max_frames) {
+            let (predicted, predicted_cov) =
+                compose_with_covariance(kf.rel, &kf.rel_cov, step, cov);
+            let (mut rel, mut rel_cov) = (predicted, predicted_cov);
+            if kf.age == 0 {
+                // The keyframe is the previous frame: its match is the step just measured.
+                keep = true;
+            } else {
+                let m = self
+                    .matcher
+                    .refine_scans(&kf.scan, &kf.keypoints, curr, predicted);
+                if m.is_valid() {
+                    if let Some(fused) = fuse_measurement(
+                        predicted,
+                        &predicted_cov,
+                        m.step,
+                        &m.covariance,
+                        kcfg.max_disagreement_sigma,
+                    ) {
+                        (rel, rel_cov) = fused;
+                        keep = m.samples_overlapping as f64
+                            >= kcfg.min_shared_fraction * m.samples as f64;
+                    }
+                }
+            }
+            chosen = kf.rel.between(&rel);
+            if keep {
+                kf.rel = rel;
+                kf.rel_cov = rel_cov;
+                kf.age += 1;
+            }
+        }
+        if !keep {
+            match self.keyframe.as_mut() {
+                Some(kf) => {
+                    kf.scan.clone_from(curr);
+                    kf.keypoints.clear();
+                    kf.keypoints.extend_from_slice(keypoints);
+                    kf.rel = Se2::IDENTITY;
+                    kf.rel_cov = Matrix3::zeros();
+                    kf.age = 0;
+                }
+                None => {
+                    self.keyframe = Some(GridKeyframe {
+                        scan: curr.clone(),
+                        keypoints: keypoints.to_vec(),
+                        rel: Se2::IDENTITY,
+                        rel_cov: Matrix3::zeros(),
+                        age: 0,
+                    })
+                }
+            }
+            self.keyframes += 1;
+        }
+        chosen
     }
 }
 

@@ -10,10 +10,10 @@ use crate::odometry::{
     platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
     Twist,
 };
-use egoradar_types::frames::wrap_angle;
+use crate::keyframe::{compose_with_covariance, fuse_measurement, KeyframeConfig};
 use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use egoradar_types::Se2;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -48,40 +48,11 @@ pub struct MatcherConfig {
     /// then decides how much each point counts and in which direction, not the count of
     /// points.
     pub weight_by_track_covariance: bool,
+    /// Match against a keyframe too ([`crate::keyframe`]). The tracker's tracks are filtered
+    /// states, so a pillar's position error in frame k is largely the same in frame k+1:
+    /// chained steps add up the part that changes (track turnover, re-weighting) on every
+    /// frame, the keyframe match once per keyframe.
     pub keyframe: KeyframeConfig,
-}
-
-/// Match against a keyframe rather than only the previous frame. The tracker's tracks are
-/// filtered states, so a pillar's position error in frame k is largely the same in frame
-/// k+1: chaining frame-to-frame steps adds up the part that changes (track turnover,
-/// re-weighting) as a random walk over every frame, while measuring each pose against the
-/// keyframe the same tracks were seen in accumulates it only once per keyframe. The
-/// frame-to-frame match still runs: it gives the step's covariance and vetoes a keyframe
-/// match that disagrees with it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct KeyframeConfig {
-    pub enabled: bool,
-    /// A new keyframe after this many frames at most.
-    pub max_frames: u32,
-    /// A new keyframe when fewer than this fraction of the current frame's points are
-    /// tracks the keyframe also holds.
-    pub min_shared_fraction: f64,
-    /// The keyframe step must agree with the frame-to-frame step within this many sigmas
-    /// (of the frame-to-frame covariance), else the frame-to-frame step is used and the
-    /// keyframe is replaced.
-    pub max_disagreement_sigma: f64,
-}
-
-impl Default for KeyframeConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            max_frames: 100,
-            min_shared_fraction: 0.4,
-            max_disagreement_sigma: 5.0,
-        }
-    }
 }
 
 impl Default for MatcherConfig {
@@ -141,32 +112,6 @@ struct Keyframe {
     age: u32,
 }
 
-/// `a ∘ b` and its covariance to first order, for independent `a` and `b`.
-fn compose_with_covariance(
-    a: Se2,
-    cov_a: &Matrix3<f64>,
-    b: Se2,
-    cov_b: &Matrix3<f64>,
-) -> (Se2, Matrix3<f64>) {
-    let (s, c) = a.yaw.sin_cos();
-    let fa = Matrix3::new(
-        1.0,
-        0.0,
-        -s * b.x - c * b.y,
-        0.0,
-        1.0,
-        c * b.x - s * b.y,
-        0.0,
-        0.0,
-        1.0,
-    );
-    let fb = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
-    (
-        a.compose(&b),
-        fa * cov_a * fa.transpose() + fb * cov_b * fb.transpose(),
-    )
-}
-
 /// (index in `from`, index in `to`) of the track ids both frames hold.
 fn shared_ids(from: &Frame, to: &Frame) -> Vec<(usize, usize)> {
     let index: HashMap<u32, usize> = from
@@ -199,28 +144,9 @@ impl IcpOdometry {
         cfg.odometry
             .validate()
             .map_err(|(f, r)| MatcherError::Odometry(f, r))?;
-        let k = &cfg.keyframe;
-        if k.max_frames == 0 {
-            return Err(MatcherError::Keyframe(
-                "max_frames",
-                "must be at least 1".into(),
-            ));
-        }
-        if !(0.0..=1.0).contains(&k.min_shared_fraction) {
-            return Err(MatcherError::Keyframe(
-                "min_shared_fraction",
-                format!("must be in [0, 1], got {}", k.min_shared_fraction),
-            ));
-        }
-        if !(k.max_disagreement_sigma.is_finite() && k.max_disagreement_sigma > 0.0) {
-            return Err(MatcherError::Keyframe(
-                "max_disagreement_sigma",
-                format!(
-                    "must be positive and finite, got {}",
-                    k.max_disagreement_sigma
-                ),
-            ));
-        }
+        cfg.keyframe
+            .validate()
+            .map_err(|(f, r)| MatcherError::Keyframe(f, r))?;
         let odo = Odometry::new(cfg.odometry.clone());
         Ok(Self {
             cfg,
@@ -400,38 +326,20 @@ impl IcpOdometry {
             if result.is_valid() {
                 let (measured, measured_cov) =
                     platform_step_from_point_transform(&result.transform, &result.covariance);
-                let d = Vector3::new(
-                    measured.x - predicted.x,
-                    measured.y - predicted.y,
-                    wrap_angle(measured.yaw - predicted.yaw),
-                );
-                let s = predicted_cov + measured_cov;
-                if let Some(si) = s.try_inverse() {
-                    let m2 = (d.transpose() * si * d)[0];
-                    if m2 <= kcfg.max_disagreement_sigma.powi(2) {
-                        let k = predicted_cov * si;
-                        let dx = k * d;
-                        rel = Se2::new(
-                            predicted.x + dx[0],
-                            predicted.y + dx[1],
-                            predicted.yaw + dx[2],
-                        );
-                        let p = (Matrix3::identity() - k) * predicted_cov;
-                        rel_cov = (p + p.transpose()) * 0.5;
-                        let shared = if frame.ids.is_empty() || kf.frame.ids.is_empty() {
-                            frame.points.len()
-                        } else {
-                            shared_ids(&kf.frame, frame).len()
-                        };
-                        keep =
-                            shared as f64 >= kcfg.min_shared_fraction * frame.points.len() as f64;
+                if let Some((r, c)) = fuse_measurement(
+                    predicted,
+                    &predicted_cov,
+                    measured,
+                    &measured_cov,
+                    kcfg.max_disagreement_sigma,
+                ) {
+                    (rel, rel_cov) = (r, c);
+                    let shared = if frame.ids.is_empty() || kf.frame.ids.is_empty() {
+                        frame.points.len()
                     } else {
-                        tracing::debug!(
-                            ?measured,
-                            ?predicted,
-                            "keyframe match disagrees with the frame-to-frame steps"
-                        );
-                    }
+                        shared_ids(&kf.frame, frame).len()
+                    };
+                    keep = shared as f64 >= kcfg.min_shared_fraction * frame.points.len() as f64;
                 }
             }
             if rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() {

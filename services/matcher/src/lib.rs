@@ -5,14 +5,15 @@
 //!   correspondences from track ids, covariance, degeneracy checks);
 //! - [`odometry`]: the platform step as the inverse of the static points' motion, SE(2)
 //!   integration with covariance, constant-velocity fallback for invalid steps;
-//! - [`icp_odometry`]: the per-frame driver the matcher process wires to its topics.
-//!
-//! The ROI-correlation grid search of seed 001 will sit beside ICP as `grid_search.rs` and
-//! feed the same [`odometry::Odometry`] integrator.
+//! - [`icp_odometry`]: the per-frame driver the matcher process wires to its topics;
+//! - [`grid_search`]: seed 001's ROI-correlation grid search and its per-frame driver,
+//!   feeding the same [`odometry::Odometry`] integrator;
+//! - [`keyframe`]: the relative-pose filter both drivers use to match against a keyframe.
 
 pub mod grid_search;
 pub mod icp;
 pub mod icp_odometry;
+pub mod keyframe;
 pub mod odometry;
 
 pub use grid_search::{
@@ -21,4 +22,5 @@ pub use grid_search::{
 };
 pub use icp::{IcpConfig, IcpResult, IcpStatus, NeighbourSearch, Point, RobustKernel};
 pub use icp_odometry::{Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError};
+pub use keyframe::KeyframeConfig;
 pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};

@@ -598,3 +598,87 @@ fn random_motions_are_recovered_below_the_fine_step() {
         assert!(rms_xy < 0.02 && rms_yaw < 0.25, "{rms_xy} {rms_yaw}");
     }
 }
+
+#[test]
+fn the_fine_only_search_recovers_a_motion_predicted_within_its_grid() {
+    let g = angle_grid(256);
+    let cfg = GridSearchConfig::default();
+    let mut m = GridMatcher::new(cfg.clone()).unwrap();
+    let sc = scene(5, 40);
+    let truth = Se2::new(0.9, -0.4, 6f64.to_radians());
+    let prev = scan(&g, &sc, Se2::IDENTITY, 1, 0);
+    let curr = scan(&g, &sc, truth, 2, 1);
+    let kps = sc.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
+    // A prediction off by a fine step or two on every axis.
+    let predicted = Se2::new(truth.x + 0.08, truth.y - 0.1, truth.yaw + 1.5f64.to_radians());
+    let r = m.refine_scans(&prev, &kps, &curr, predicted);
+    assert_eq!(r.status, GridStatus::Ok, "{r:?}");
+    assert_within_fine_step(&r.step, &truth, &cfg);
+    let full = m.match_scans(&prev, &kps, &curr, Se2::IDENTITY);
+    assert!(
+        r.candidates_scored * 5 < full.candidates_scored,
+        "fine only {} vs full {}",
+        r.candidates_scored,
+        full.candidates_scored
+    );
+    // A prediction far beyond the fine grid's reach (with its re-centrings) is not trusted.
+    let far = Se2::new(truth.x - 1.5, truth.y + 1.5, truth.yaw - 9f64.to_radians());
+    let r = m.refine_scans(&prev, &kps, &curr, far);
+    assert_ne!(r.status, GridStatus::Ok, "{r:?}");
+    assert!(r.step.x.is_finite() && r.step.y.is_finite() && r.step.yaw.is_finite());
+}
+
+/// A 60-frame flight through a field of blobs, turning 1.2° a frame, flown by the driver;
+/// (RMS position error, RMS yaw error in degrees) over the frames.
+fn fly(cfg: GridOdometryConfig) -> (f64, f64, u64) {
+    let g = ScanGeometry::from_header(&header(&angle_grid(256), 0)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4242);
+    let sc = Scene {
+        blobs: (0..260)
+            .map(|_| Blob {
+                x_m: rng.gen_range(-6.0..22.0),
+                y_m: rng.gen_range(-6.0..22.0),
+                power: 10f64.powf(rng.gen_range(4.0..6.0)),
+            })
+            .collect(),
+        ..scene(0, 0)
+    };
+    let mut odo = GridOdometry::new(cfg, Se2::IDENTITY).unwrap();
+    let step = Se2::new(0.16, 0.02, 1.2f64.to_radians());
+    let mut pose = Se2::IDENTITY;
+    let (mut e_xy, mut e_yaw, mut n) = (0.0, 0.0, 0);
+    let mut power = Vec::new();
+    for k in 0..60u64 {
+        sc.render(&g, Se2::IDENTITY, pose, 100 + k, &mut power);
+        let kps = sc.keypoints(&g, Se2::IDENTITY, pose);
+        if let Some(o) = odo.process(&header(&g, k * 200_000_000), &power, &kps).unwrap() {
+            let p = o.odometry.pose;
+            e_xy += (p.x - pose.x).powi(2) + (p.y - pose.y).powi(2);
+            e_yaw += wrap_angle(p.yaw - pose.yaw).to_degrees().powi(2);
+            n += 1;
+        }
+        pose = pose.compose(&step);
+    }
+    let n = n as f64;
+    ((e_xy / n).sqrt(), (e_yaw / n).sqrt(), odo.keyframes())
+}
+
+#[test]
+fn keyframes_cut_the_drift_of_a_turning_flight() {
+    let mut cfg = GridOdometryConfig::default();
+    // Doppler is not simulated here (the blobs' keypoints carry none): the grid alone.
+    cfg.doppler.enabled = false;
+    let with = fly(cfg.clone());
+    cfg.keyframe.enabled = false;
+    let without = fly(cfg);
+    println!(
+        "keyframes {}: RMS {:.4} m {:.3}°; frame to frame: RMS {:.4} m {:.3}°",
+        with.2, with.0, with.1, without.0, without.1
+    );
+    assert!(with.2 >= 2, "keyframes are replaced as the scene moves on");
+    // Measured: 0.037 m, 0.63° with keyframes against 0.173 m, 3.38° without.
+    assert!(
+        with.0 < 0.5 * without.0 && with.1 < 0.5 * without.1,
+        "{with:?} {without:?}"
+    );
+}

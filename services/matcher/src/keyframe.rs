@@ -1,0 +1,202 @@
+//! Matching against a keyframe: the pose relative to the keyframe as a small Kalman filter,
+//! shared by the ICP and the grid-search drivers.
+//!
+//! Chaining frame-to-frame steps adds each step's error as a random walk over every frame.
+//! Measuring each pose against a keyframe accumulates the measurement error only once per
+//! keyframe. The relative pose is predicted by the frame-to-frame step (precise from one
+//! frame to the next, but a random walk) and updated by the keyframe match (noisier per
+//! frame, but it does not accumulate); a keyframe match that disagrees with the prediction
+//! beyond a gate is not used and the keyframe is replaced.
+
+use egoradar_types::Se2;
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use egoradar_types::frames::wrap_angle;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    pub enabled: bool,
+    /// A new keyframe after this many frames at most.
+    pub max_frames: u32,
+    /// A new keyframe when less than this fraction of the current frame is shared with the
+    /// keyframe: for ICP, the current frame's points that are tracks the keyframe also holds;
+    /// for the grid search, the keyframe's ROI samples that fall inside the current scan.
+    pub min_shared_fraction: f64,
+    /// The keyframe match must agree with the prediction within this many sigmas (of their
+    /// combined covariance), else the frame-to-frame step is used and the keyframe replaced.
+    pub max_disagreement_sigma: f64,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            max_frames: 100,
+            min_shared_fraction: 0.4,
+            max_disagreement_sigma: 5.0,
+        }
+    }
+}
+
+impl KeyframeConfig {
+    /// The offending field and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.max_frames == 0 {
+            return Err(("max_frames", "must be at least 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.min_shared_fraction) {
+            return Err((
+                "min_shared_fraction",
+                format!("must be in [0, 1], got {}", self.min_shared_fraction),
+            ));
+        }
+        if !(self.max_disagreement_sigma.is_finite() && self.max_disagreement_sigma > 0.0) {
+            return Err((
+                "max_disagreement_sigma",
+                format!(
+                    "must be positive and finite, got {}",
+                    self.max_disagreement_sigma
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `a ∘ b` and its covariance to first order, for independent `a` and `b`.
+pub fn compose_with_covariance(
+    a: Se2,
+    cov_a: &Matrix3<f64>,
+    b: Se2,
+    cov_b: &Matrix3<f64>,
+) -> (Se2, Matrix3<f64>) {
+    let (s, c) = a.yaw.sin_cos();
+    let fa = Matrix3::new(
+        1.0,
+        0.0,
+        -s * b.x - c * b.y,
+        0.0,
+        1.0,
+        c * b.x - s * b.y,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let fb = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+    (
+        a.compose(&b),
+        fa * cov_a * fa.transpose() + fb * cov_b * fb.transpose(),
+    )
+}
+
+/// The Kalman update of the relative pose `predicted` (covariance `predicted_cov`) by a
+/// direct measurement of it. `None` when the two disagree beyond `max_sigma` (Mahalanobis,
+/// combined covariance), the combined covariance is singular, or the result is not finite.
+pub fn fuse_measurement(
+    predicted: Se2,
+    predicted_cov: &Matrix3<f64>,
+    measured: Se2,
+    measured_cov: &Matrix3<f64>,
+    max_sigma: f64,
+) -> Option<(Se2, Matrix3<f64>)> {
+    let d = Vector3::new(
+        measured.x - predicted.x,
+        measured.y - predicted.y,
+        wrap_angle(measured.yaw - predicted.yaw),
+    );
+    let si = (predicted_cov + measured_cov).try_inverse()?;
+    let m2 = (d.transpose() * si * d)[0];
+    if !(m2 <= max_sigma * max_sigma) {
+        tracing::debug!(
+            ?measured,
+            ?predicted,
+            sigma = m2.sqrt(),
+            "keyframe match disagrees with the frame-to-frame steps"
+        );
+        return None;
+    }
+    let k = predicted_cov * si;
+    let dx = k * d;
+    let rel = Se2::new(
+        predicted.x + dx[0],
+        predicted.y + dx[1],
+        wrap_angle(predicted.yaw + dx[2]),
+    );
+    let p = (Matrix3::identity() - k) * predicted_cov;
+    let p = (p + p.transpose()) * 0.5;
+    (rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() && p.iter().all(|v| v.is_finite()))
+        .then_some((rel, p))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equal_covariances_meet_halfway_and_halve_the_variance() {
+        let cov = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.001));
+        let (rel, p) = fuse_measurement(
+            Se2::new(1.0, 0.0, 0.0),
+            &cov,
+            Se2::new(1.1, -0.1, 0.02),
+            &cov,
+            5.0,
+        )
+        .unwrap();
+        assert!((rel.x - 1.05).abs() < 1e-12 && (rel.y + 0.05).abs() < 1e-12);
+        assert!((rel.yaw - 0.01).abs() < 1e-12);
+        assert!((p - cov * 0.5).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_measurement_beyond_the_gate_is_refused() {
+        let cov = Matrix3::identity() * 1e-4;
+        // 0.1 m apart with sigma sqrt(2e-4) = 0.014 m: 7 sigma.
+        assert!(fuse_measurement(
+            Se2::new(0.0, 0.0, 0.0),
+            &cov,
+            Se2::new(0.1, 0.0, 0.0),
+            &cov,
+            5.0
+        )
+        .is_none());
+        assert!(fuse_measurement(
+            Se2::new(0.0, 0.0, 0.0),
+            &cov,
+            Se2::new(0.1, 0.0, 0.0),
+            &cov,
+            8.0
+        )
+        .is_some());
+    }
+
+    #[test]
+    fn the_yaw_difference_is_wrapped() {
+        let cov = Matrix3::identity() * 1e-2;
+        let (rel, _) = fuse_measurement(
+            Se2::new(0.0, 0.0, std::f64::consts::PI - 0.01),
+            &cov,
+            Se2::new(0.0, 0.0, -std::f64::consts::PI + 0.01),
+            &cov,
+            5.0,
+        )
+        .unwrap();
+        assert!((rel.yaw.abs() - std::f64::consts::PI).abs() < 1e-9, "{rel:?}");
+    }
+
+    #[test]
+    fn a_perfect_measurement_overrides_the_prediction() {
+        let (rel, p) = fuse_measurement(
+            Se2::new(0.0, 0.0, 0.0),
+            &Matrix3::identity(),
+            Se2::new(0.2, 0.1, 0.05),
+            &Matrix3::zeros(),
+            5.0,
+        )
+        .unwrap();
+        assert!((rel.x - 0.2).abs() < 1e-12 && (rel.y - 0.1).abs() < 1e-12);
+        assert!(p.norm() < 1e-12);
+    }
+}
