@@ -263,17 +263,22 @@ fn run_grid(
             }
             spare.push(power);
         }
+        let (keyframes, doppler_fused) = grid
+            .as_ref()
+            .map_or((0, 0), |g| (g.keyframes(), g.doppler_fused()));
         let extra = [
             ("odometry.invalid_steps", out.invalid),
             ("matcher.errors", errors),
             ("matcher.unpaired", unpaired),
+            ("matcher.keyframes", keyframes),
+            ("matcher.doppler_fused", doppler_fused),
         ];
         health.tick(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
         if (maps.finished() && keypoints.finished()) || !running {
             out.finish()?;
             health.report(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
             tracing::info!(
-                "{} poses ({} invalid steps, {errors} errors)",
+                "{} poses ({} invalid steps, {errors} errors, {keyframes} keyframes, {doppler_fused} with Doppler)",
                 out.frames,
                 out.invalid
             );
