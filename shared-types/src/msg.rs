@@ -134,6 +134,38 @@ pub struct RangeAzimuthHeader {
     pub azimuth_step: f32,
 }
 
+/// Range-Doppler power map of one frame, elements `[range][doppler]` linear power (f32).
+///
+/// Each cell is `Σ_v |X_v(r, d)|²` over the `n_channels` virtual channels, where `X_v` is the
+/// windowed range FFT followed by the windowed Doppler FFT over the chirp loops of one TX slot
+/// (ADC counts², not normalised by the FFT lengths or the windows; the map the DSP's OS-CFAR
+/// keypoints are found on). TDM-MIMO compensation only rotates phases, so it does not change
+/// these powers; static clutter removal, when the DSP has it on, has already emptied the
+/// zero-Doppler column.
+///
+/// Range bin `r` is at `r · range_bin_m` (the beat frequency's range; the range-Doppler
+/// coupling `2 v_r f0 / c` is not removed). The Doppler axis is fftshifted, ordered from
+/// negative (approaching) to positive (receding) radial velocity: column `j` is at
+/// `doppler_first_mps + j · doppler_bin_mps`, with `doppler_first_mps = −⌊n_doppler / 2⌋ ·
+/// doppler_bin_mps`, so zero velocity is column `⌊n_doppler / 2⌋` (for an even `n_doppler`
+/// column 0 is `−v_max`, and `+v_max` is not represented: it aliases onto `−v_max`).
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("egoradar.RangeDopplerHeader.v1")]
+pub struct RangeDopplerHeader {
+    pub stream: StreamHeader,
+    pub n_range: u32,
+    /// Doppler bins: the chirp loops of the frame.
+    pub n_doppler: u32,
+    pub range_bin_m: f32,
+    /// Radial velocity per Doppler bin, m/s.
+    pub doppler_bin_mps: f32,
+    /// Radial velocity of column 0, m/s (negative: approaching).
+    pub doppler_first_mps: f32,
+    /// Virtual channels whose powers each cell sums (divide by it for the per-channel mean).
+    pub n_channels: u32,
+}
+
 /// One detection (or keypoint) in `base_link`.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -362,6 +394,7 @@ has_stream!(
     CubeHeader,
     ConfigHeader,
     RangeAzimuthHeader,
+    RangeDopplerHeader,
     DetectionsHeader,
     TracksHeader,
     OdometryHeader,
@@ -388,6 +421,8 @@ mod tests {
         // Peers in other languages match these sizes; a change needs a new `vN`.
         assert_eq!(size_of::<StreamHeader>(), 24);
         assert_eq!(size_of::<CubeHeader>(), 64);
+        assert_eq!(size_of::<RangeAzimuthHeader>(), 48);
+        assert_eq!(size_of::<RangeDopplerHeader>(), 48);
         assert_eq!(size_of::<ComplexI16>(), 4);
         assert_eq!(size_of::<Detection>(), 48);
         assert_eq!(size_of::<Track>(), 104);
@@ -405,6 +440,7 @@ mod tests {
         let names = unsafe {
             [
                 <CubeHeader as Z>::type_name(),
+                <RangeDopplerHeader as Z>::type_name(),
                 <ComplexI16 as Z>::type_name(),
                 <Detection as Z>::type_name(),
                 <HealthHeader as Z>::type_name(),

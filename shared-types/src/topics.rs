@@ -84,6 +84,14 @@ topic!(
     "P(R, θ) per frame."
 );
 topic!(
+    RangeDoppler,
+    "range_doppler",
+    Stream,
+    RangeDopplerHeader,
+    f32,
+    "Range-Doppler power per frame, Doppler fftshifted (negative velocity first)."
+);
+topic!(
     Detections,
     "detections",
     Stream,
@@ -161,6 +169,7 @@ pub const ALL_TOPICS: &[&str] = &[
     Cube::NAME,
     RadarConfigTopic::NAME,
     RangeAzimuth::NAME,
+    RangeDoppler::NAME,
     Detections::NAME,
     Keypoints::NAME,
     Tracks::NAME,
@@ -184,6 +193,7 @@ pub fn visit_topic<V: TopicVisitor>(name: &str, visitor: V) -> Option<V::Output>
         Cube::NAME => visitor.visit::<Cube>(),
         RadarConfigTopic::NAME => visitor.visit::<RadarConfigTopic>(),
         RangeAzimuth::NAME => visitor.visit::<RangeAzimuth>(),
+        RangeDoppler::NAME => visitor.visit::<RangeDoppler>(),
         Detections::NAME => visitor.visit::<Detections>(),
         Keypoints::NAME => visitor.visit::<Keypoints>(),
         Tracks::NAME => visitor.visit::<Tracks>(),

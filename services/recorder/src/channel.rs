@@ -187,6 +187,7 @@ const PADDING_FREE: &[(&str, usize)] = &[
     ("egoradar.ComplexI16.v1", 4),
     ("egoradar.ConfigHeader.v1", 32),
     ("egoradar.RangeAzimuthHeader.v1", 48),
+    ("egoradar.RangeDopplerHeader.v1", 48),
     ("egoradar.Detection.v1", 48),
     ("egoradar.DetectionsHeader.v1", 32),
     ("egoradar.Track.v1", 104),
@@ -356,6 +357,15 @@ mod tests {
             azimuth_grid,
             azimuth_first,
             azimuth_step
+        });
+        assert_tiles!(RangeDopplerHeader {
+            stream,
+            n_range,
+            n_doppler,
+            range_bin_m,
+            doppler_bin_mps,
+            doppler_first_mps,
+            n_channels
         });
         assert_tiles!(Detection {
             range_m,
