@@ -1,6 +1,6 @@
 //! egoradar DSP: raw TDM-MIMO FMCW cubes to the range-azimuth spectrum P(R, θ) (seed 000),
-//! OS-CFAR keypoints of the range-Doppler map (seed 001), peak detections in `base_link`
-//! and a loop-closure descriptor. Plain library code, no IPC: the `dsp` process wires a
+//! the range-Doppler map and its OS-CFAR keypoints (seed 001), peak detections in
+//! `base_link` and a loop-closure descriptor. Plain library code, no IPC: the `dsp` process wires a
 //! [`Processor`] to topics.
 //!
 //! Chain (see [`Processor`]): per-chirp DC removal, window and range FFT; Doppler FFT over

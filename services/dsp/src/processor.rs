@@ -5,8 +5,9 @@ use std::sync::Arc;
 
 use egoradar_types::config::{AdcFormat, RadarConfig, SPEED_OF_LIGHT};
 use egoradar_types::msg::{
-    ComplexI16, CubeHeader, Detection, RangeAzimuthHeader, StreamHeader, FLAG_INVALID,
-    FLAG_LOST_SAMPLES, FLAG_NON_FINITE, FLAG_SATURATED, SAMPLE_FORMAT_COMPLEX, SAMPLE_FORMAT_REAL,
+    ComplexI16, CubeHeader, Detection, RangeAzimuthHeader, RangeDopplerHeader, StreamHeader,
+    FLAG_INVALID, FLAG_LOST_SAMPLES, FLAG_NON_FINITE, FLAG_SATURATED, SAMPLE_FORMAT_COMPLEX,
+    SAMPLE_FORMAT_REAL,
 };
 use num_complex::{Complex32, Complex64};
 use rayon::prelude::*;
@@ -19,7 +20,7 @@ use crate::angle::{
 use crate::cfar::Cfar2d;
 use crate::config::{AngleMethod, DspConfig};
 use crate::peaks::{is_local_max, parabolic_offset, select_peaks, Peak};
-use crate::tdm::{signed_bin, TdmCompensation};
+use crate::tdm::{fftshift_rows, signed_bin, TdmCompensation};
 use crate::DspError;
 
 /// One ADC sample of a cube: int16 I/Q from the radar, or floats from a file or a test.
@@ -117,7 +118,9 @@ pub struct FrameOutput {
     /// P(R, θ), linear power, `[range][azimuth]`.
     pub range_azimuth: Vec<f32>,
     /// Power summed over the virtual channels, `[range][doppler]`, Doppler in unshifted FFT
-    /// order (index `d` is the signed bin `tdm::signed_bin(d, loops)`).
+    /// order (index `d` is the signed bin `tdm::signed_bin(d, loops)`: zero velocity first,
+    /// the positive bins, then the negative ones). The published `range_doppler` topic is
+    /// fftshifted instead: see [`Processor::range_doppler_shifted_into`].
     pub range_doppler: Vec<f32>,
     /// CFAR keypoints of the range-Doppler map, strongest first.
     pub keypoints: Vec<Detection>,
@@ -520,6 +523,32 @@ impl Processor {
             azimuth_first: first,
             azimuth_step: step,
         }
+    }
+
+    /// The `RangeDopplerHeader` of this processor's maps as published: the Doppler axis
+    /// fftshifted, column `j` at `(j − ⌊n_doppler / 2⌋) · velocity_bin_mps()`.
+    pub fn range_doppler_header(&self, stream: StreamHeader) -> RangeDopplerHeader {
+        let v = self.velocity_bin_mps();
+        RangeDopplerHeader {
+            stream,
+            n_range: self.n_range as u32,
+            n_doppler: self.n_loops as u32,
+            range_bin_m: self.range_bin_m() as f32,
+            doppler_bin_mps: v as f32,
+            doppler_first_mps: (-((self.n_loops / 2) as f64) * v) as f32,
+            n_channels: self.n_virtual as u32,
+        }
+    }
+
+    /// The last frame's range-Doppler map as the `range_doppler` topic carries it:
+    /// `[range][doppler]`, the Doppler axis fftshifted from the processor's unshifted FFT order
+    /// ([`FrameOutput::range_doppler`]) to negative velocity first, zero at `⌊n_doppler / 2⌋`.
+    /// Writes `out` in place (a loaned message payload) and allocates nothing.
+    ///
+    /// # Panics
+    /// If `out` is not `n_range() · n_doppler()` long.
+    pub fn range_doppler_shifted_into(&self, out: &mut [f32]) {
+        fftshift_rows(&self.out.range_doppler, self.n_loops, out);
     }
 
     /// The cube header this configuration produces (for callers holding bare samples).

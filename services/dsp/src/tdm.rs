@@ -21,6 +21,41 @@ pub fn signed_bin(index: usize, len: usize) -> isize {
     }
 }
 
+/// Where unshifted FFT index `index` lands after an fftshift: its signed bin plus
+/// `⌊len / 2⌋`, so the most negative bin is first and zero sits at `⌊len / 2⌋`.
+#[inline]
+pub fn shifted_index(index: usize, len: usize) -> usize {
+    (signed_bin(index, len) + (len / 2) as isize) as usize
+}
+
+/// Fftshift every row of `len` Doppler bins of `src` (unshifted FFT order, as the processor
+/// keeps its range-Doppler map) into `out`, ordered from the most negative to the most
+/// positive signed bin: `out[shifted_index(d, len)] = src[d]` per row. Copies only; no
+/// allocation.
+///
+/// # Panics
+/// If `len` is 0, or `src` and `out` differ in length or are not whole rows.
+pub fn fftshift_rows(src: &[f32], len: usize, out: &mut [f32]) {
+    assert!(len > 0, "fftshift_rows: rows of zero bins");
+    assert_eq!(
+        src.len(),
+        out.len(),
+        "fftshift_rows: source and output lengths"
+    );
+    assert!(
+        src.len().is_multiple_of(len),
+        "fftshift_rows: {} values are not whole rows of {len}",
+        src.len()
+    );
+    // Indices [0, non_negative) hold signed bins 0, 1, ..; the rest the negative bins.
+    let negative = len / 2;
+    let non_negative = len - negative;
+    for (s, o) in src.chunks_exact(len).zip(out.chunks_exact_mut(len)) {
+        o[..negative].copy_from_slice(&s[non_negative..]);
+        o[negative..].copy_from_slice(&s[..non_negative]);
+    }
+}
+
 /// Per-Doppler-bin phasors `exp(−j 2π m_D m / (L n_tx))` for every TX slot `m`.
 #[derive(Debug, Clone)]
 pub struct TdmCompensation {
@@ -71,6 +106,35 @@ mod tests {
         assert_eq!(signed_bin(7, 8), -1);
         assert_eq!(signed_bin(2, 5), 2);
         assert_eq!(signed_bin(3, 5), -2);
+    }
+
+    #[test]
+    fn fftshift_orders_rows_from_negative_to_positive() {
+        for len in 1..=9usize {
+            // Two rows, each holding its signed bins (the second offset by 100).
+            let src: Vec<f32> = (0..2 * len)
+                .map(|i| signed_bin(i % len, len) as f32 + if i < len { 0.0 } else { 100.0 })
+                .collect();
+            let mut out = vec![f32::NAN; src.len()];
+            fftshift_rows(&src, len, &mut out);
+            for (row, o) in out.chunks_exact(len).enumerate() {
+                let offset = 100.0 * row as f32;
+                for (j, &v) in o.iter().enumerate() {
+                    let want = j as f32 - (len / 2) as f32 + offset;
+                    assert_eq!(v, want, "len {len} row {row} column {j}: {o:?}");
+                }
+            }
+            for d in 0..len {
+                assert_eq!(out[shifted_index(d, len)], src[d], "len {len} index {d}");
+            }
+        }
+        // Even: the unpaired -L/2 comes first; zero at L/2.
+        assert_eq!(shifted_index(4, 8), 0);
+        assert_eq!(shifted_index(0, 8), 4);
+        assert_eq!(shifted_index(3, 8), 7);
+        // Odd: -2 .. 2 around zero at 2.
+        assert_eq!(shifted_index(3, 5), 0);
+        assert_eq!(shifted_index(2, 5), 4);
     }
 
     #[test]
