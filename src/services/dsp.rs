@@ -1,13 +1,14 @@
-//! dsp: raw cubes to the range-azimuth spectrum, CFAR keypoints, peak detections and the
-//! loop-closure descriptor. The processor is (re)built whenever the radar configuration
-//! changes; a cube that arrives before any configuration is counted and skipped.
+//! dsp: raw cubes to the range-azimuth spectrum, the range-Doppler map (Doppler fftshifted,
+//! negative velocity first), CFAR keypoints, peak detections and the loop-closure descriptor.
+//! The processor is (re)built whenever the radar configuration changes; a cube that arrives
+//! before any configuration is counted and skipped.
 
 use super::RadarConfigWatch;
 use anyhow::{Context, Result};
 use egoradar_dsp::{DspConfig, Processor};
 use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_types::msg::DESCRIPTOR_RANGE_HISTOGRAM;
-use egoradar_types::topics::{Cube, Descriptor, Detections, Keypoints, RangeAzimuth};
+use egoradar_types::topics::{Cube, Descriptor, Detections, Keypoints, RangeAzimuth, RangeDoppler};
 use std::time::Duration;
 
 pub struct Settings {
@@ -26,6 +27,9 @@ pub fn run(settings: Settings) -> Result<()> {
     let cubes = TopicSubscriber::<Cube>::new(&node, &ctx.sensor, ctx.pacing)?;
     let mut range_azimuth =
         TopicPublisher::<RangeAzimuth>::new(&node, &ctx.sensor, ctx.pacing, 256 * 181)?;
+    // 256 range bins x 128 loops (IWR1443); a larger map grows the publisher once.
+    let mut range_doppler =
+        TopicPublisher::<RangeDoppler>::new(&node, &ctx.sensor, ctx.pacing, 256 * 128)?;
     let mut detections = TopicPublisher::<Detections>::new(&node, &ctx.sensor, ctx.pacing, 128)?;
     let mut keypoints = TopicPublisher::<Keypoints>::new(&node, &ctx.sensor, ctx.pacing, 128)?;
     let mut descriptor = TopicPublisher::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing, 64)?;
@@ -67,6 +71,13 @@ pub fn run(settings: Settings) -> Result<()> {
                 e.copy_from_slice(&out.range_azimuth);
                 Ok(())
             })?;
+            // Written in place into the loaned payload, fftshifted on the way: no allocation.
+            let rd_header = p.range_doppler_header(stream);
+            range_doppler.publish_with(stamp, out.range_doppler.len(), |rh, e| {
+                *rh = rd_header;
+                p.range_doppler_shifted_into(e);
+                Ok(())
+            })?;
             detections.publish_with(stamp, out.detections.len(), |dh, e| {
                 dh.stream.flags = flags;
                 dh.candidates = out.detection_candidates as u32;
@@ -94,16 +105,31 @@ pub fn run(settings: Settings) -> Result<()> {
         let mut extra = vec![("cube.without_config", without_config)];
         extra.extend(dsp_counters);
         health.tick(
-            &[&cubes, &range_azimuth, &detections, &keypoints, &descriptor],
+            &[
+                &cubes,
+                &range_azimuth,
+                &range_doppler,
+                &detections,
+                &keypoints,
+                &descriptor,
+            ],
             &extra,
         )?;
         if cubes.finished() {
             range_azimuth.end_of_stream(last_stamp)?;
+            range_doppler.end_of_stream(last_stamp)?;
             detections.end_of_stream(last_stamp)?;
             keypoints.end_of_stream(last_stamp)?;
             descriptor.end_of_stream(last_stamp)?;
             health.report(
-                &[&cubes, &range_azimuth, &detections, &keypoints, &descriptor],
+                &[
+                    &cubes,
+                    &range_azimuth,
+                    &range_doppler,
+                    &detections,
+                    &keypoints,
+                    &descriptor,
+                ],
                 &extra,
             )?;
             tracing::info!(
