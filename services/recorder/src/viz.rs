@@ -5,7 +5,9 @@
 //! detections and keypoints as `foxglove.PointCloud` in `base_link`; tracks as a
 //! `foxglove.SceneUpdate` (one entity per track: 2σ position ellipse, velocity arrow, id); the
 //! range-azimuth map P(R, θ) as a `foxglove.RawImage` (polar, B-scope) and as a `foxglove.Grid`
-//! (resampled onto Cartesian cells in the radar frame); the trajectory as `foxglove.PoseInFrame`
+//! (resampled onto Cartesian cells in the radar frame); the range-Doppler map as a
+//! `foxglove.RawImage` drawn like the range-azimuth one (range up, negative velocity on the
+//! left; it has no spatial axis for a grid); the trajectory as `foxglove.PoseInFrame`
 //! and a decimated `foxglove.PosesInFrame` path in `odom` and in `map`; the ground truth
 //! likewise in `odom`; `foxglove.FrameTransform`s `odom → base_link` (each odometry pose),
 //! `map → odom` (each map pose whose odom pose is known) and `base_link → <s>` (the radar
@@ -35,9 +37,11 @@ pub const PATH_INTERVAL_NS: u64 = 1_000_000_000;
 pub const PATH_MAX_POSES: usize = 2000;
 /// The range-azimuth grid is resampled onto at most this many Cartesian cells.
 pub const GRID_MAX_CELLS: usize = 32_768;
-/// Dynamic range of the range-azimuth image: 255 is the frame's peak, 0 is this far below.
+/// Dynamic range of the range-azimuth and range-Doppler images: 255 is the frame's peak, 0 is
+/// this far below.
 pub const IMAGE_DYNAMIC_RANGE_DB: f32 = 60.0;
-/// Largest range-azimuth map converted (cells), so a corrupt header cannot ask for gigabytes.
+/// Largest range-azimuth or range-Doppler map converted (cells), so a corrupt header cannot
+/// ask for gigabytes.
 const MAX_MAP_CELLS: usize = 1 << 24;
 
 /// One Foxglove channel of a sensor.
@@ -48,6 +52,7 @@ pub enum VizChannel {
     Tracks,
     RangeAzimuthImage,
     RangeAzimuthGrid,
+    RangeDopplerImage,
     PoseOdom,
     PoseMap,
     PathOdom,
@@ -59,12 +64,13 @@ pub enum VizChannel {
 }
 
 impl VizChannel {
-    pub const ALL: [VizChannel; 13] = [
+    pub const ALL: [VizChannel; 14] = [
         VizChannel::Detections,
         VizChannel::Keypoints,
         VizChannel::Tracks,
         VizChannel::RangeAzimuthImage,
         VizChannel::RangeAzimuthGrid,
+        VizChannel::RangeDopplerImage,
         VizChannel::PoseOdom,
         VizChannel::PoseMap,
         VizChannel::PathOdom,
@@ -83,6 +89,7 @@ impl VizChannel {
             VizChannel::Tracks => "tracks",
             VizChannel::RangeAzimuthImage => "range_azimuth/image",
             VizChannel::RangeAzimuthGrid => "range_azimuth/grid",
+            VizChannel::RangeDopplerImage => "range_doppler/image",
             VizChannel::PoseOdom => "pose/odom",
             VizChannel::PoseMap => "pose/map",
             VizChannel::PathOdom => "path/odom",
@@ -104,7 +111,9 @@ impl VizChannel {
         match self {
             VizChannel::Detections | VizChannel::Keypoints => fg::PointCloud::get_schema(),
             VizChannel::Tracks => fg::SceneUpdate::get_schema(),
-            VizChannel::RangeAzimuthImage => fg::RawImage::get_schema(),
+            VizChannel::RangeAzimuthImage | VizChannel::RangeDopplerImage => {
+                fg::RawImage::get_schema()
+            }
             VizChannel::RangeAzimuthGrid => fg::Grid::get_schema(),
             VizChannel::PoseOdom | VizChannel::PoseMap | VizChannel::GroundTruthPose => {
                 fg::PoseInFrame::get_schema()
@@ -158,6 +167,17 @@ impl VizChannel {
                      {sensor} (x boresight, y left); field power_db = 10 log10(linear power), \
                      float32, NaN outside the field of view and range; cell size = range bin, \
                      enlarged to keep at most {GRID_MAX_CELLS} cells"
+                ),
+            ),
+            VizChannel::RangeDopplerImage => (
+                raw("range_doppler"),
+                format!(
+                    "mono8 image in frame {sensor}: width = Doppler bins, leftmost column = most \
+                     negative radial velocity (approaching), zero velocity at column \
+                     floor(width / 2), velocity of each column in the raw header \
+                     (doppler_first_mps + column * doppler_bin_mps); height = range bins, top \
+                     row = farthest; power summed over the virtual channels; 255 = the frame's \
+                     peak, 0 = {IMAGE_DYNAMIC_RANGE_DB} dB below it or less"
                 ),
             ),
             VizChannel::PoseOdom | VizChannel::PoseMap => (
@@ -405,7 +425,8 @@ pub struct Converter {
     flags: BTreeMap<&'static str, u32>,
     health: BTreeMap<String, ProcessHealth>,
     grid: Option<GridTable>,
-    /// The dB values of the last range-azimuth map (reused, so a frame allocates no map).
+    /// The dB values of the last range-azimuth or range-Doppler map (reused, so a frame
+    /// allocates no dB map).
     db_scratch: Vec<f32>,
     /// Messages a new split file must repeat to stand alone (the radar mount transform).
     latched: Vec<VizMessage>,
@@ -485,6 +506,13 @@ impl Converter {
                     return Ok(());
                 };
                 self.range_azimuth(&h, &e, out)?;
+            }
+            topics::RangeDoppler::NAME => {
+                let Some((h, e)) = self.decode::<topics::RangeDoppler>(header, elements, out)?
+                else {
+                    return Ok(());
+                };
+                self.range_doppler(&h, &e, out)?;
             }
             topics::Trajectory::NAME => {
                 let Some((h, e)) = self.decode::<topics::Trajectory>(header, elements, out)? else {
@@ -711,19 +739,61 @@ impl Converter {
         }
         let stamp = h.stream.stamp_ns;
         let ts = timestamp(stamp)?;
-        // dB once per cell, shared by the image and the grid (NaN where there is no power).
+        // dB once per cell, shared by the image and the grid.
         let mut db = std::mem::take(&mut self.db_scratch);
-        db.clear();
-        db.extend(map.iter().map(|&p| {
-            if p > 0.0 && p.is_finite() {
-                10.0 * p.log10()
-            } else {
-                f32::NAN
-            }
-        }));
+        fill_db(map, &mut db);
         let r = self.render_map(g, &db, ts, stamp, out);
         self.db_scratch = db;
         r
+    }
+
+    fn range_doppler(
+        &mut self,
+        h: &RangeDopplerHeader,
+        map: &[f32],
+        out: &mut Vec<VizMessage>,
+    ) -> Result<(), String> {
+        let (n_range, n_doppler) = (h.n_range as usize, h.n_doppler as usize);
+        if n_range == 0 || n_doppler == 0 || n_range.saturating_mul(n_doppler) > MAX_MAP_CELLS {
+            return Err(format!("range-Doppler map of {n_range} x {n_doppler} bins"));
+        }
+        if map.len() != n_range * n_doppler {
+            return Err(format!(
+                "range-Doppler map holds {} values, {n_range} x {n_doppler} expected",
+                map.len()
+            ));
+        }
+        if !(h.range_bin_m.is_finite() && h.range_bin_m > 0.0) {
+            return Err(format!("range bin of {} m", h.range_bin_m));
+        }
+        if !(h.doppler_bin_mps.is_finite()
+            && h.doppler_bin_mps > 0.0
+            && h.doppler_first_mps.is_finite())
+        {
+            return Err(format!(
+                "Doppler axis first {} m/s step {} m/s",
+                h.doppler_first_mps, h.doppler_bin_mps
+            ));
+        }
+        let stamp = h.stream.stamp_ns;
+        let ts = timestamp(stamp)?;
+        let mut db = std::mem::take(&mut self.db_scratch);
+        fill_db(map, &mut db);
+        // Columns in message order: the message's Doppler axis already runs from negative to
+        // positive velocity, left to right.
+        let pixels = b_scope(&db, n_doppler, n_range, false);
+        self.db_scratch = db;
+        let image = fg::RawImage {
+            timestamp: Some(ts),
+            frame_id: self.sensor.clone(),
+            width: n_doppler as u32,
+            height: n_range as u32,
+            encoding: "mono8".into(),
+            step: n_doppler as u32,
+            data: pixels.into(),
+        };
+        out.push(message(VizChannel::RangeDopplerImage, stamp, &image)?);
+        Ok(())
     }
 
     fn render_map(
@@ -735,24 +805,8 @@ impl Converter {
         out: &mut Vec<VizMessage>,
     ) -> Result<(), String> {
         // B-scope image: top row the farthest range, leftmost column the leftmost azimuth.
-        let peak = db.iter().copied().fold(f32::NAN, f32::max);
-        let floor = peak - IMAGE_DYNAMIC_RANGE_DB;
         let (w, hgt) = (g.n_azimuth, g.n_range);
-        let left_is_last = g.azimuth_step > 0.0;
-        let mut pixels = vec![0u8; w * hgt];
-        for (row, line) in pixels.chunks_exact_mut(w).enumerate() {
-            let r = hgt - 1 - row;
-            for (col, px) in line.iter_mut().enumerate() {
-                let a = if left_is_last { w - 1 - col } else { col };
-                let v = (db[r * w + a] - floor) / IMAGE_DYNAMIC_RANGE_DB * 255.0;
-                // NaN (no power, or no peak at all) stays 0.
-                *px = if v.is_nan() {
-                    0
-                } else {
-                    v.clamp(0.0, 255.0).round() as u8
-                };
-            }
-        }
+        let pixels = b_scope(db, w, hgt, g.azimuth_step > 0.0);
         let image = fg::RawImage {
             timestamp: Some(ts),
             frame_id: self.sensor.clone(),
@@ -1057,6 +1111,46 @@ impl Converter {
             ),
         )
     }
+}
+
+/// `10 log10` of each cell of a linear power map into `db` (reused), NaN where there is no
+/// power.
+fn fill_db(map: &[f32], db: &mut Vec<f32>) {
+    db.clear();
+    db.extend(map.iter().map(|&p| {
+        if p > 0.0 && p.is_finite() {
+            10.0 * p.log10()
+        } else {
+            f32::NAN
+        }
+    }));
+}
+
+/// A mono8 B-scope of a `[range][column]` dB map: top row the farthest range; columns in map
+/// order, or reversed if `reverse_columns`; 255 the map's peak, 0 `IMAGE_DYNAMIC_RANGE_DB`
+/// below it or less.
+fn b_scope(db: &[f32], columns: usize, rows: usize, reverse_columns: bool) -> Vec<u8> {
+    let peak = db.iter().copied().fold(f32::NAN, f32::max);
+    let floor = peak - IMAGE_DYNAMIC_RANGE_DB;
+    let mut pixels = vec![0u8; columns * rows];
+    for (row, line) in pixels.chunks_exact_mut(columns).enumerate() {
+        let r = rows - 1 - row;
+        for (col, px) in line.iter_mut().enumerate() {
+            let c = if reverse_columns {
+                columns - 1 - col
+            } else {
+                col
+            };
+            let v = (db[r * columns + c] - floor) / IMAGE_DYNAMIC_RANGE_DB * 255.0;
+            // NaN (no power, or no peak at all) stays 0.
+            *px = if v.is_nan() {
+                0
+            } else {
+                v.clamp(0.0, 255.0).round() as u8
+            };
+        }
+    }
+    pixels
 }
 
 fn check_count(s: &StreamHeader, held: usize) -> Result<(), String> {

@@ -92,6 +92,27 @@ fn range_azimuth_map() -> (RangeAzimuthHeader, Vec<f32>) {
     (h, map)
 }
 
+/// The range-Doppler test map: 8 range bins of 0.5 m, 6 Doppler bins of 0.25 m/s from
+/// -0.75 m/s (zero at column 3), one strong cell at 1 m (bin 2) approaching at 0.5 m/s
+/// (column 1), one 20 dB down at 2.5 m (bin 5) receding at 0.25 m/s (column 4).
+const RD_RANGE: usize = 8;
+const RD_DOPPLER: usize = 6;
+fn range_doppler_map() -> (RangeDopplerHeader, Vec<f32>) {
+    let h = RangeDopplerHeader {
+        n_range: RD_RANGE as u32,
+        n_doppler: RD_DOPPLER as u32,
+        range_bin_m: 0.5,
+        doppler_bin_mps: 0.25,
+        doppler_first_mps: -0.75,
+        n_channels: 12,
+        ..Default::default()
+    };
+    let mut map = vec![1e-12f32; RD_RANGE * RD_DOPPLER];
+    map[2 * RD_DOPPLER + 1] = PEAK;
+    map[5 * RD_DOPPLER + 4] = 1e-5;
+    (h, map)
+}
+
 fn health(stamp: u64, seq: u64, missed: u64) -> Raw {
     let h = HealthHeader {
         process: name32("dsp"),
@@ -112,7 +133,8 @@ fn health(stamp: u64, seq: u64, missed: u64) -> Raw {
     raw::<topics::Health>(h, &e, stamp, seq)
 }
 
-/// Messages of every topic over three frames, and one malformed range-azimuth map.
+/// Messages of every topic over three frames, and one malformed range-azimuth and one
+/// malformed range-Doppler map.
 fn workload() -> Vec<Raw> {
     let mut out = Vec::new();
     let toml = radar().to_toml();
@@ -141,6 +163,8 @@ fn workload() -> Vec<Raw> {
         ));
         let (h, map) = range_azimuth_map();
         out.push(raw::<topics::RangeAzimuth>(h, &map, t, f));
+        let (h, map) = range_doppler_map();
+        out.push(raw::<topics::RangeDoppler>(h, &map, t, f));
         out.push(raw::<topics::Detections>(
             DetectionsHeader::default(),
             &[detection(5.0, 20.0, -0.25), detection(2.0, -30.0, 0.0)],
@@ -251,6 +275,10 @@ fn workload() -> Vec<Raw> {
     let (mut h, map) = range_azimuth_map();
     h.n_range = 9;
     out.push(raw::<topics::RangeAzimuth>(h, &map, 3 * S / 10, 3));
+    // Likewise a range-Doppler map whose header promises a seventh Doppler bin.
+    let (mut h, map) = range_doppler_map();
+    h.n_doppler = 7;
+    out.push(raw::<topics::RangeDoppler>(h, &map, 3 * S / 10, 3));
     out
 }
 
@@ -282,7 +310,7 @@ fn record(dir: &Path, cfg: RecorderConfig, msgs: &[Raw]) -> (Vec<PathBuf>, Recor
 struct Decoded {
     clouds: BTreeMap<String, Vec<fg::PointCloud>>,
     scenes: Vec<fg::SceneUpdate>,
-    images: Vec<fg::RawImage>,
+    images: BTreeMap<String, Vec<fg::RawImage>>,
     grids: Vec<fg::Grid>,
     poses: BTreeMap<String, Vec<fg::PoseInFrame>>,
     paths: BTreeMap<String, Vec<fg::PosesInFrame>>,
@@ -290,6 +318,8 @@ struct Decoded {
     logs: Vec<fg::Log>,
     /// (topic, publish_time) of every Foxglove message.
     times: Vec<(String, u64)>,
+    /// The `source` metadata of each Foxglove channel, by topic.
+    sources: BTreeMap<String, String>,
 }
 
 /// The schema must be the FileDescriptorSet of the type it names.
@@ -320,7 +350,8 @@ fn decode_file(path: &Path) -> Decoded {
         assert_eq!(m.channel.message_encoding, "protobuf", "{topic}");
         let schema = m.channel.schema.as_ref().expect("a schema");
         check_schema(schema);
-        assert!(m.channel.metadata.contains_key("source"), "{topic}");
+        let source = m.channel.metadata.get("source").expect("a source");
+        d.sources.insert(topic.clone(), source.clone());
         d.times.push((topic.clone(), m.publish_time));
         let data = &m.data[..];
         // Decode by the schema's name: the type Foxglove will use.
@@ -331,7 +362,11 @@ fn decode_file(path: &Path) -> Decoded {
                 .or_default()
                 .push(fg::PointCloud::decode(data).unwrap()),
             "foxglove.SceneUpdate" => d.scenes.push(fg::SceneUpdate::decode(data).unwrap()),
-            "foxglove.RawImage" => d.images.push(fg::RawImage::decode(data).unwrap()),
+            "foxglove.RawImage" => d
+                .images
+                .entry(topic)
+                .or_default()
+                .push(fg::RawImage::decode(data).unwrap()),
             "foxglove.Grid" => d.grids.push(fg::Grid::decode(data).unwrap()),
             "foxglove.PoseInFrame" => d
                 .poses
@@ -385,7 +420,7 @@ fn every_foxglove_channel_decodes_with_its_schema_and_values() {
     let (files, stats) = record(dir.path(), RecorderConfig::default(), &sent);
     assert_eq!(files.len(), 1);
     assert_eq!(stats.messages, sent.len() as u64);
-    assert_eq!(stats.foxglove_errors, 1, "the malformed map: {stats:?}");
+    assert_eq!(stats.foxglove_errors, 2, "the malformed maps: {stats:?}");
     let d = decode_file(&files[0]);
 
     // The raw channels are exactly what was sent, Foxglove channels or not.
@@ -501,8 +536,9 @@ fn every_foxglove_channel_decodes_with_its_schema_and_values() {
 
     // Range-azimuth image: the peak (bin 6 = 3 m, +0.2 rad) is 255 at row 8-1-6, column
     // 5-1-3 (farthest range on top, left of the radar on the left); 20 dB down is 170.
-    assert_eq!(d.images.len(), 3);
-    let img = &d.images[0];
+    let images = &d.images["/foxglove/radar0/range_azimuth/image"];
+    assert_eq!(images.len(), 3);
+    let img = &images[0];
     assert_eq!(
         (img.width, img.height, img.step),
         (MAP_AZ as u32, MAP_RANGE as u32, MAP_AZ as u32)
@@ -517,6 +553,30 @@ fn every_foxglove_channel_decodes_with_its_schema_and_values() {
     assert_eq!(px(0, 0), 0);
     let bright = img.data.iter().filter(|&&v| v > 0).count();
     assert_eq!(bright, 2);
+
+    // Range-Doppler image: columns in message order (negative velocity on the left), farthest
+    // range on top. The peak (1 m, -0.5 m/s: range bin 2, column 1) is 255 at row 8-1-2; the
+    // cell 20 dB down (2.5 m, +0.25 m/s: bin 5, column 4) is 170 at row 8-1-5.
+    let rd_topic = "/foxglove/radar0/range_doppler/image";
+    assert_eq!(d.sources[rd_topic], "/egoradar/radar0/range_doppler");
+    let images = &d.images[rd_topic];
+    assert_eq!(images.len(), 3, "the malformed map is not converted");
+    let img = &images[0];
+    assert_eq!(
+        (img.width, img.height, img.step),
+        (RD_DOPPLER as u32, RD_RANGE as u32, RD_DOPPLER as u32)
+    );
+    assert_eq!(
+        (img.encoding.as_str(), img.frame_id.as_str()),
+        ("mono8", "radar0")
+    );
+    assert_eq!(img.data.len(), RD_RANGE * RD_DOPPLER);
+    let px = |row: usize, col: usize| img.data[row * RD_DOPPLER + col];
+    assert_eq!(px(RD_RANGE - 1 - 2, 1), 255);
+    assert_eq!(px(RD_RANGE - 1 - 5, 4), 170);
+    assert_eq!(img.data.iter().filter(|&&v| v > 0).count(), 2);
+    assert_eq!(img.timestamp.unwrap().sec(), 0);
+    assert_eq!(images[2].timestamp.unwrap().nsec(), 200_000_000);
 
     // Range-azimuth grid: the cell at 3 m, +0.2 rad in the radar frame holds the peak in dB;
     // cells beyond the field of view are NaN.
@@ -647,6 +707,11 @@ fn every_foxglove_channel_decodes_with_its_schema_and_values() {
         "egoradar.recorder.foxglove",
         "/egoradar/radar0/range_azimuth message 3"
     ));
+    assert!(has(
+        Level::Error,
+        "egoradar.recorder.foxglove",
+        "/egoradar/radar0/range_doppler message 3"
+    ));
     assert!(!d.logs.iter().any(|l| l.message.contains("cube.received")));
     assert!(has(
         Level::Warning,
@@ -725,6 +790,36 @@ fn bad_input_is_counted_never_a_panic() {
     let mut out = Vec::new();
     let (h, map) = range_azimuth_map();
     let good = raw::<topics::RangeAzimuth>(h, &map, 0, 0);
+    let (h, map) = range_doppler_map();
+    let rd = raw::<topics::RangeDoppler>(h, &map, 0, 0);
+    let rd_zero_step = raw::<topics::RangeDoppler>(
+        RangeDopplerHeader {
+            doppler_bin_mps: 0.0,
+            ..h
+        },
+        &map,
+        0,
+        0,
+    );
+    let rd_nan_first = raw::<topics::RangeDoppler>(
+        RangeDopplerHeader {
+            doppler_first_mps: f32::NAN,
+            ..h
+        },
+        &map,
+        0,
+        0,
+    );
+    let rd_huge = raw::<topics::RangeDoppler>(
+        RangeDopplerHeader {
+            n_range: u32::MAX,
+            n_doppler: u32::MAX,
+            ..h
+        },
+        &map,
+        0,
+        0,
+    );
     let cases: Vec<(&str, Vec<u8>, Vec<u8>)> = vec![
         (
             "range_azimuth",
@@ -737,6 +832,20 @@ fn bad_input_is_counted_never_a_panic() {
             good.elements[..7].to_vec(),
         ),
         ("range_azimuth", good.header.clone(), Vec::new()),
+        (
+            "range_doppler",
+            rd.header[..10].to_vec(),
+            rd.elements.clone(),
+        ),
+        (
+            "range_doppler",
+            rd.header.clone(),
+            rd.elements[..7].to_vec(),
+        ),
+        ("range_doppler", rd.header.clone(), Vec::new()),
+        ("range_doppler", rd_zero_step.header, rd_zero_step.elements),
+        ("range_doppler", rd_nan_first.header, rd_nan_first.elements),
+        ("range_doppler", rd_huge.header, rd_huge.elements),
         ("detections", vec![0xfe; 32], vec![0xfe; 48 * 3]),
         (
             "config",
@@ -782,6 +891,12 @@ fn bad_input_is_counted_never_a_panic() {
         .convert("detections", &m.header, &m.elements, &mut out)
         .is_err());
     assert!(out.is_empty());
+    // The well-formed range-Doppler map the bad ones were made from does convert.
+    c.convert("range_doppler", &rd.header, &rd.elements, &mut out)
+        .unwrap();
+    assert_eq!(out.len(), 1);
+    assert_eq!(out[0].channel, VizChannel::RangeDopplerImage);
+    out.clear();
     // Random bytes of the right sizes for every topic: an answer, never a panic.
     let mut x = 0x2545_f491_4f6c_dd1du64;
     let mut byte = || {
