@@ -36,6 +36,7 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
         .find(|m| m.topic == "/egoradar/radar0/cube")
         .unwrap();
     assert_eq!(cube.data.len(), 64 + 256 * 32 * 12 * 4);
+    check_range_doppler(&report.messages, 12);
     let gt = std::fs::read_to_string(run_dir.join("groundtruth.tum")).unwrap();
     let poses = egoradar_types::frames::parse_tum(&gt).unwrap();
     assert_eq!(poses.len(), 12);
@@ -46,6 +47,56 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("run_summary.json")).unwrap())
             .unwrap();
     assert!(summary.to_string().contains("recorder"), "{summary}");
+}
+
+/// The dsp process published one range-Doppler map per cube (and the recorder drew each one
+/// for Foxglove), and what it published is exactly the map the DSP library makes of that
+/// recorded cube, fftshifted: 256 range bins x 32 Doppler bins, zero velocity at column 16.
+fn check_range_doppler(messages: &[egoradar_recorder::RecordedMessage], frames: usize) {
+    use egoradar_dsp::{DspConfig, Processor};
+    use egoradar_recorder::decode_message;
+    use egoradar_types::topics::{Cube, RadarConfigTopic, RangeDoppler, Topic};
+    let on = |topic: &str| -> Vec<&egoradar_recorder::RecordedMessage> {
+        messages.iter().filter(|m| m.topic == topic).collect()
+    };
+    let split = |m: &egoradar_recorder::RecordedMessage, header: usize| {
+        let (h, e) = m.data.split_at(header);
+        (h.to_vec(), e.to_vec())
+    };
+    let maps = on("/egoradar/radar0/range_doppler");
+    assert_eq!(maps.len(), frames);
+    assert_eq!(on("/foxglove/radar0/range_doppler/image").len(), frames);
+    let config = on("/egoradar/radar0/config")[0];
+    let (h, e) = split(config, size_of::<<RadarConfigTopic as Topic>::Header>());
+    let (_, text) = decode_message::<RadarConfigTopic>(&h, &e).unwrap();
+    let radar =
+        egoradar_types::RadarConfig::from_toml(std::str::from_utf8(&text).unwrap()).unwrap();
+    let mut p = Processor::new(&radar, &DspConfig::default()).unwrap();
+    let mut mine = vec![0.0f32; p.n_range() * p.n_doppler()];
+    for m in [maps[0], maps[frames / 2], maps[frames - 1]] {
+        assert_eq!(m.data.len(), 48 + 256 * 32 * 4);
+        let (h, e) = split(m, 48);
+        let (rh, map) = decode_message::<RangeDoppler>(&h, &e).unwrap();
+        assert_eq!((rh.n_range, rh.n_doppler, rh.n_channels), (256, 32, 12));
+        assert_eq!(rh.stream.count as usize, map.len());
+        let v = radar.velocity_resolution_mps();
+        assert!((rh.doppler_bin_mps as f64 - v).abs() < 1e-6 * v);
+        assert!((rh.doppler_first_mps as f64 + 16.0 * v).abs() < 1e-5);
+        let cube = on("/egoradar/radar0/cube")
+            .into_iter()
+            .find(|c| c.publish_time == m.publish_time)
+            .expect("the cube of this map");
+        let (ch, ce) = split(cube, size_of::<<Cube as Topic>::Header>());
+        let (cube_header, samples) = decode_message::<Cube>(&ch, &ce).unwrap();
+        p.process(&cube_header, &samples);
+        // The stream part is the publisher's (its seq and count) over the cube's stamp and the
+        // frame's flags; the rest is the processor's header.
+        assert_eq!(rh, p.range_doppler_header(rh.stream));
+        assert_eq!(rh.stream.stamp_ns, cube_header.stream.stamp_ns);
+        assert_eq!(rh.stream.flags, p.output().stream.flags);
+        p.range_doppler_shifted_into(&mut mine);
+        assert!(map == mine, "map of the frame at {} ns", m.publish_time);
+    }
 }
 
 #[test]
