@@ -260,3 +260,30 @@ fn tdm_compensation_removes_the_fast_movers_angle_error() {
     assert!(with_det.abs() < 0.25 * without_det.abs());
     assert!(with_key.abs() < 0.25 * without_key.abs());
 }
+
+/// A turn is measured as a shift of the map in azimuth, so an azimuth scale error would
+/// shrink or stretch every turn by the same factor: across the field of view the estimates
+/// must be unbiased to a small fraction of a bin (measured: within 0.04° from −60° to 60°).
+#[test]
+fn iwr1443_azimuths_are_unbiased_across_the_field_of_view() {
+    let radar = RadarConfig::preset("iwr1443").unwrap();
+    let mut p = Processor::new(&radar, &DspConfig::default()).unwrap();
+    for az in [
+        -60.0, -45.0, -30.0, -15.0, -5.0, 5.0, 15.0, 30.0, 45.0, 60.0,
+    ] {
+        let sim = one_target(&radar, 6.0, 0.0, az, 11);
+        p.process_samples(&render(&sim));
+        let out = p.output();
+        let det = strongest(&out.detections);
+        let key = strongest(&out.keypoints);
+        let (e_det, e_key) = (
+            (det.azimuth_rad as f64).to_degrees() - az,
+            (key.azimuth_rad as f64).to_degrees() - az,
+        );
+        eprintln!("{az:6.1}°: P(R, θ) peak {e_det:+.3}°, keypoint {e_key:+.3}°");
+        assert!(
+            e_det.abs() < 0.1 && e_key.abs() < 0.1,
+            "{az}°: {e_det} {e_key}"
+        );
+    }
+}

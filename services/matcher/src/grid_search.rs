@@ -24,8 +24,8 @@
 //! reference it is tested against). The result is converted to the platform step through
 //! the mount.
 
-use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
 use crate::keyframe::{compose_with_covariance, fuse_measurement, KeyframeConfig};
+use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{
     Detection, RangeAzimuthHeader, AZIMUTH_GRID_UNIFORM_ANGLE, AZIMUTH_GRID_UNIFORM_SINE,
@@ -1174,7 +1174,9 @@ impl GridMatcher {
                 0.0
             },
             contrast: coarse_peak.map_or(0.0, |c| c.contrast.max(0.0)),
-            second_score: coarse_peak.and_then(|c| c.second).map_or(-1.0, |s| s as f64),
+            second_score: coarse_peak
+                .and_then(|c| c.second)
+                .map_or(-1.0, |s| s as f64),
             keypoints_used: keypoints as u32,
             samples: n_samples as u32,
             samples_overlapping: overlap,
@@ -1561,10 +1563,14 @@ pub struct GridOdometryConfig {
 }
 
 /// The grid search's keyframe defaults: the scene a radar map shows changes faster than
-/// the set of tracked pillars, so keyframes are replaced sooner than ICP's.
+/// the set of tracked pillars, so keyframes are replaced sooner than ICP's. Off by default:
+/// on the simulated warehouse flights keyframes cut the yaw drift along the straights (RMS
+/// per straight 1.21 / 0.87 / 1.86° against 2.03 / 1.52 / 1.94° on flights 1–3) but not the
+/// ~1.5 % underestimate of every turn, which the straights' drift happened to offset; the
+/// flights' yaw ATE gets worse on two of three (`examples/grid_turns.rs` measures both).
 pub fn grid_keyframe_default() -> KeyframeConfig {
     KeyframeConfig {
-        enabled: true,
+        enabled: false,
         max_frames: 20,
         min_shared_fraction: 0.7,
         max_disagreement_sigma: 5.0,

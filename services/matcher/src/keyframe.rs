@@ -126,8 +126,11 @@ pub fn fuse_measurement(
     );
     let p = (Matrix3::identity() - k) * predicted_cov;
     let p = (p + p.transpose()) * 0.5;
-    (rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() && p.iter().all(|v| v.is_finite()))
-        .then_some((rel, p))
+    (rel.x.is_finite()
+        && rel.y.is_finite()
+        && rel.yaw.is_finite()
+        && p.iter().all(|v| v.is_finite()))
+    .then_some((rel, p))
 }
 
 #[cfg(test)]
@@ -183,7 +186,10 @@ mod tests {
             5.0,
         )
         .unwrap();
-        assert!((rel.yaw.abs() - std::f64::consts::PI).abs() < 1e-9, "{rel:?}");
+        assert!(
+            (rel.yaw.abs() - std::f64::consts::PI).abs() < 1e-9,
+            "{rel:?}"
+        );
     }
 
     #[test]

@@ -610,7 +610,11 @@ fn the_fine_only_search_recovers_a_motion_predicted_within_its_grid() {
     let curr = scan(&g, &sc, truth, 2, 1);
     let kps = sc.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
     // A prediction off by a fine step or two on every axis.
-    let predicted = Se2::new(truth.x + 0.08, truth.y - 0.1, truth.yaw + 1.5f64.to_radians());
+    let predicted = Se2::new(
+        truth.x + 0.08,
+        truth.y - 0.1,
+        truth.yaw + 1.5f64.to_radians(),
+    );
     let r = m.refine_scans(&prev, &kps, &curr, predicted);
     assert_eq!(r.status, GridStatus::Ok, "{r:?}");
     assert_within_fine_step(&r.step, &truth, &cfg);
@@ -651,7 +655,10 @@ fn fly(cfg: GridOdometryConfig) -> (f64, f64, u64) {
     for k in 0..60u64 {
         sc.render(&g, Se2::IDENTITY, pose, 100 + k, &mut power);
         let kps = sc.keypoints(&g, Se2::IDENTITY, pose);
-        if let Some(o) = odo.process(&header(&g, k * 200_000_000), &power, &kps).unwrap() {
+        if let Some(o) = odo
+            .process(&header(&g, k * 200_000_000), &power, &kps)
+            .unwrap()
+        {
             let p = o.odometry.pose;
             e_xy += (p.x - pose.x).powi(2) + (p.y - pose.y).powi(2);
             e_yaw += wrap_angle(p.yaw - pose.yaw).to_degrees().powi(2);
@@ -668,6 +675,7 @@ fn keyframes_cut_the_drift_of_a_turning_flight() {
     let mut cfg = GridOdometryConfig::default();
     // Doppler is not simulated here (the blobs' keypoints carry none): the grid alone.
     cfg.doppler.enabled = false;
+    cfg.keyframe.enabled = true;
     let with = fly(cfg.clone());
     cfg.keyframe.enabled = false;
     let without = fly(cfg);
