@@ -64,6 +64,7 @@ fn frames(g: &ScanGeometry, cfg: &GridSearchConfig) -> Vec<Frame> {
                     .map(|_| Blob {
                         x_m: rng.gen_range(1.5..18.0),
                         y_m: rng.gen_range(-12.0..12.0),
+                        z_m: 0.0,
                         power: 10f64.powf(rng.gen_range(4.0..6.5)),
                     })
                     .collect(),

@@ -172,6 +172,13 @@ pub struct GridSearchConfig {
     /// fraction of the contrast below the best, makes the step ambiguous.
     pub ambiguity_margin: f64,
     pub ambiguity_separation_steps: usize,
+    /// Place each keypoint's ROI at the height its elevation gives, up to this elevation
+    /// (degrees; 0: everything in the plane). A linear array measures sin β · cos el, so a
+    /// scatterer above or below the radar shows at a smaller azimuth, at its slant range:
+    /// matched as if in the plane, a turn moves it by less than the turn (by cos el · cos β /
+    /// cos α) and every turn comes out short. With the height the candidate motion moves
+    /// the ROI in the ground plane and the map is read where the point then appears.
+    pub max_elevation_deg: f64,
 }
 
 impl Default for GridSearchConfig {
@@ -192,6 +199,7 @@ impl Default for GridSearchConfig {
             min_contrast: 0.1,
             ambiguity_margin: 0.1,
             ambiguity_separation_steps: 2,
+            max_elevation_deg: 60.0,
         }
     }
 }
@@ -257,6 +265,12 @@ impl GridSearchConfig {
             return Err(GridConfigError::new(
                 "min_contrast",
                 "must be finite and not negative",
+            ));
+        }
+        if !(self.max_elevation_deg >= 0.0 && self.max_elevation_deg < 90.0) {
+            return Err(GridConfigError::new(
+                "max_elevation_deg",
+                format!("must be in [0, 90) degrees, got {}", self.max_elevation_deg),
             ));
         }
         if !unit(self.ambiguity_margin) {
@@ -779,8 +793,11 @@ impl GridResult {
 /// ROI samples of the previous scan: positions in its radar frame and values.
 #[derive(Debug, Clone, Default)]
 struct Samples {
+    /// Ground-plane position in the previous radar frame.
     px: Vec<f32>,
     py: Vec<f32>,
+    /// Height² above or below the radar (0 in the plane).
+    h2: Vec<f32>,
     val: Vec<f32>,
 }
 
@@ -1236,11 +1253,14 @@ impl GridMatcher {
         let s = &mut self.samples;
         s.px.clear();
         s.py.clear();
+        s.h2.clear();
         s.val.clear();
         let want = self.cfg.roi_cells() * cap.min(kps.len());
         s.px.reserve(want);
         s.py.reserve(want);
+        s.h2.reserve(want);
         s.val.reserve(want);
+        let max_el = self.cfg.max_elevation_deg.to_radians();
         for &i in &self.order {
             if self.centres.len() >= cap {
                 break;
@@ -1258,6 +1278,12 @@ impl GridMatcher {
                 continue;
             }
             self.centres.push(centre);
+            let el = kp.elevation_rad as f64;
+            let h = if el.is_finite() && el.abs() <= max_el {
+                kp.range_m as f64 * el.sin()
+            } else {
+                0.0
+            };
             for dr in -hr..=hr {
                 let r = centre.0 as isize + dr;
                 // Bin 0 is the radar's own position: every azimuth collapses there.
@@ -1271,8 +1297,24 @@ impl GridMatcher {
                         continue;
                     }
                     let th = g.angle_of_bin(a as f64);
-                    s.px.push((range * th.cos()) as f32);
-                    s.py.push((range * th.sin()) as f32);
+                    let (x, y) = if h == 0.0 {
+                        (range * th.cos(), range * th.sin())
+                    } else {
+                        // The ground point that appears at (range, th) from height h.
+                        let ground2 = range * range - h * h;
+                        if ground2 <= 0.0 {
+                            continue;
+                        }
+                        let y = range * th.sin();
+                        let x2 = ground2 - y * y;
+                        if x2 < 0.0 {
+                            continue;
+                        }
+                        (x2.sqrt(), y)
+                    };
+                    s.px.push(x as f32);
+                    s.py.push(y as f32);
+                    s.h2.push((h * h) as f32);
                     s.val.push(prev.grid[r as usize * prev.stride + a as usize]);
                 }
             }
@@ -1332,9 +1374,10 @@ impl GridMatcher {
         let (first, inv_step, max_ab) =
             (view.first as f32, view.inv_step as f32, view.max_ab as f32);
         let mut n = 0;
-        for (&px, &py) in self.samples.px.iter().zip(&self.samples.py) {
+        let sm = &self.samples;
+        for ((&px, &py), &h2) in sm.px.iter().zip(&sm.py).zip(&sm.h2) {
             let (dx, dy) = (px - cand[0] as f32, py - cand[1] as f32);
-            let rr = (dx * dx + dy * dy).sqrt();
+            let rr = (dx * dx + dy * dy + h2).sqrt();
             let rb = rr * inv_range_bin;
             if rb.is_nan() || rb > max_rb || rr <= 0.0 {
                 continue;
@@ -1344,8 +1387,14 @@ impl GridMatcher {
                     continue;
                 }
                 ((dy * c - dx * s) / rr - first) * inv_step
-            } else {
+            } else if h2 == 0.0 {
                 (fast_atan2(dy, dx) - first) * inv_step - r.shift_bins as f32
+            } else {
+                let (x, y) = (dx * c + dy * s, dy * c - dx * s);
+                if x < 0.0 {
+                    continue;
+                }
+                ((y / rr).asin() - first) * inv_step
             };
             if ab >= 0.0 && ab <= max_ab {
                 n += 1;
@@ -1994,6 +2043,9 @@ pub mod synthetic {
     pub struct Blob {
         pub x_m: f64,
         pub y_m: f64,
+        /// Height above the radar (negative: below). Seen at its slant range and at the
+        /// azimuth a linear array gives it, asin(sin β · cos el).
+        pub z_m: f64,
         pub power: f64,
     }
 
@@ -2012,12 +2064,22 @@ pub mod synthetic {
     }
 
     /// Where a world point appears in the radar frame of a platform at `pose`.
-    fn in_radar(mount: Se2, pose: Se2, b: &Blob) -> (f64, f64) {
+    /// Slant range, map azimuth and elevation (behind the radar: an azimuth beyond ±90°).
+    fn in_radar(mount: Se2, pose: Se2, b: &Blob) -> (f64, f64, f64) {
         let q = pose
             .compose(&mount)
             .inverse()
             .transform_point([b.x_m, b.y_m]);
-        (q[0].hypot(q[1]), q[1].atan2(q[0]))
+        if b.z_m == 0.0 {
+            return (q[0].hypot(q[1]), q[1].atan2(q[0]), 0.0);
+        }
+        let r = (q[0] * q[0] + q[1] * q[1] + b.z_m * b.z_m).sqrt();
+        let az = if q[0] >= 0.0 {
+            (q[1] / r).asin()
+        } else {
+            std::f64::consts::PI
+        };
+        (r, az, (b.z_m / r).asin())
     }
 
     /// Blobs over a noise floor of mean `noise_power`.
@@ -2063,7 +2125,7 @@ pub mod synthetic {
                 .map(|a| a.cos().max(0.0).powf(gain_cos_power))
                 .collect();
             for b in &self.blobs {
-                let (r, th) = in_radar(mount, pose, b);
+                let (r, th, _) = in_radar(mount, pose, b);
                 if th.abs() > std::f64::consts::FRAC_PI_2 || r < g.range_bin_m {
                     continue;
                 }
@@ -2101,7 +2163,7 @@ pub mod synthetic {
         blobs
             .iter()
             .filter_map(|b| {
-                let (r, th) = in_radar(mount, pose, b);
+                let (r, th, el) = in_radar(mount, pose, b);
                 g.bin_of_range(r)?;
                 let ab = g.bin_of_angle(th)?;
                 let p = pose.inverse().transform_point([b.x_m, b.y_m]);
@@ -2114,6 +2176,7 @@ pub mod synthetic {
                     power_db: (10.0 * power.log10()) as f32,
                     range_bin: (r / g.range_bin_m) as f32,
                     azimuth_bin: ab as f32,
+                    elevation_rad: el as f32,
                     ..Default::default()
                 })
             })
@@ -2208,6 +2271,7 @@ mod tests {
                     .map(|_| Blob {
                         x_m: rnd(1.5, 16.0),
                         y_m: rnd(-12.0, 12.0),
+                        z_m: 0.0,
                         power: 10f64.powf(rnd(4.0, 6.5)),
                     })
                     .collect(),

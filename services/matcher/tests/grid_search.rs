@@ -54,6 +54,7 @@ fn scene(seed: u64, n: usize) -> Scene {
         .map(|_| Blob {
             x_m: rng.gen_range(2.0..14.0),
             y_m: rng.gen_range(-7.0..7.0),
+            z_m: 0.0,
             power: 10f64.powf(rng.gen_range(4.0..6.0)),
         })
         .collect();
@@ -642,6 +643,7 @@ fn fly(cfg: GridOdometryConfig) -> (f64, f64, u64) {
             .map(|_| Blob {
                 x_m: rng.gen_range(-6.0..22.0),
                 y_m: rng.gen_range(-6.0..22.0),
+                z_m: 0.0,
                 power: 10f64.powf(rng.gen_range(4.0..6.0)),
             })
             .collect(),
@@ -689,4 +691,99 @@ fn keyframes_cut_the_drift_of_a_turning_flight() {
         with.0 < 0.5 * without.0 && with.1 < 0.5 * without.1,
         "{with:?} {without:?}"
     );
+}
+
+/// Mean estimated / true yaw over arcs (forward 0.13 m while turning 4–7°, either way) of
+/// scenes whose scatterers sit 0.5–2.2 m above or below the radar (shelves seen from a drone),
+/// and the RMS yaw error in degrees.
+fn elevated_turns(cfg: &GridSearchConfig) -> (f64, f64) {
+    let g = angle_grid(256);
+    let mut m = GridMatcher::new(cfg.clone()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let (mut ratio, mut sq, mut n) = (0.0, 0.0, 0);
+    for k in 0..24u64 {
+        let sc = Scene {
+            blobs: (0..50)
+                .map(|_| Blob {
+                    x_m: rng.gen_range(1.5..12.0),
+                    y_m: rng.gen_range(-6.0..6.0),
+                    z_m: rng.gen_range(0.5..2.2) * if rng.gen_bool(0.5) { 1.0 } else { -1.0 },
+                    power: 10f64.powf(rng.gen_range(4.0..6.0)),
+                })
+                .collect(),
+            ..scene(0, 0)
+        };
+        let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+        let truth = Se2::new(0.13, 0.0, sign * rng.gen_range(4.0f64..7.0).to_radians());
+        let prev = scan(&g, &sc, Se2::IDENTITY, 2 * k + 1, 0);
+        let curr = scan(&g, &sc, truth, 2 * k + 2, 1);
+        let kps = sc.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
+        let r = m.match_scans(&prev, &kps, &curr, Se2::IDENTITY);
+        assert!(r.is_valid(), "{r:?}");
+        ratio += r.step.yaw / truth.yaw;
+        sq += wrap_angle(r.step.yaw - truth.yaw).to_degrees().powi(2);
+        n += 1;
+    }
+    (ratio / n as f64, (sq / n as f64).sqrt())
+}
+
+#[test]
+fn scatterers_above_and_below_the_radar_turn_true_with_their_heights() {
+    let planar = elevated_turns(&GridSearchConfig {
+        max_elevation_deg: 0.0,
+        ..GridSearchConfig::default()
+    });
+    // Measured: ×0.929 (rms 0.42°) in the plane, ×1.003 (rms 0.05°) with the heights.
+    let with_heights = elevated_turns(&GridSearchConfig::default());
+    println!(
+        "estimated / true turn: in the plane ×{:.4} (rms {:.3}°), with heights ×{:.4} (rms {:.3}°)",
+        planar.0, planar.1, with_heights.0, with_heights.1
+    );
+    assert!(
+        planar.0 < 0.97,
+        "the planar model shrinks these turns: {planar:?}"
+    );
+    assert!((with_heights.0 - 1.0).abs() < 0.01, "{with_heights:?}");
+    assert!(
+        with_heights.1 < 0.5 * planar.1,
+        "{with_heights:?} {planar:?}"
+    );
+}
+
+#[test]
+fn elevated_samples_score_like_the_reference() {
+    // The fast scorers linearise the map azimuth of an elevated sample about the centre of
+    // the rotations scored; the reference reads it exactly. Over the fine grid around a turn
+    // they agree closely and pick the same peak.
+    let g = angle_grid(256);
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let sc = Scene {
+        blobs: (0..40)
+            .map(|_| Blob {
+                x_m: rng.gen_range(1.5..12.0),
+                y_m: rng.gen_range(-6.0..6.0),
+                z_m: rng.gen_range(-2.0..2.0),
+                power: 10f64.powf(rng.gen_range(4.0..6.0)),
+            })
+            .collect(),
+        ..scene(0, 0)
+    };
+    let truth = Se2::new(0.13, 0.02, 6f64.to_radians());
+    let prev = scan(&g, &sc, Se2::IDENTITY, 1, 0);
+    let curr = scan(&g, &sc, truth, 2, 1);
+    let kps = sc.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
+    let cfg = GridSearchConfig::default();
+    let mut fast = GridMatcher::new(cfg.clone()).unwrap();
+    let mut reference = GridMatcher::new(cfg.clone()).unwrap();
+    reference.set_scorer(egoradar_matcher::grid_search::Scorer::Reference);
+    let a = fast.refine_scans(&prev, &kps, &curr, truth);
+    let b = reference.refine_scans(&prev, &kps, &curr, truth);
+    println!(
+        "fast {:?} score {:.5}; reference {:?} score {:.5}",
+        a.step, a.score, b.step, b.score
+    );
+    assert!(a.is_valid() && b.is_valid(), "{a:?} {b:?}");
+    assert!((a.score - b.score).abs() < 2e-3, "{} {}", a.score, b.score);
+    assert!(wrap_angle(a.step.yaw - b.step.yaw).abs() < 0.05f64.to_radians());
+    assert!((a.step.x - b.step.x).abs() < 0.01 && (a.step.y - b.step.y).abs() < 0.01);
 }

@@ -171,8 +171,12 @@ pub(super) struct Scratch<T> {
     row: Vec<u32>,
     /// Range weight towards the next row.
     wr: Vec<T>,
-    /// Uniform-angle grid: azimuth bin at θ = 0. Sine grid: bearing cosine.
+    /// Uniform-angle grid: azimuth bin at θ = 0 of the linearisation. Sine grid: bearing
+    /// cosine over the slant range.
     a: Vec<T>,
+    /// Uniform-angle grid: bins the sample moves per bin of rotation (1 in the plane; less
+    /// for a scatterer above or below the radar, whose map azimuth is asin(cos el · sin β)).
+    gain: Vec<T>,
     /// Sine grid: bearing sine.
     b: Vec<T>,
     /// Range bin inside the scan (the rotation cannot change that).
@@ -302,23 +306,40 @@ impl Score for f64 {
     }
 }
 
-/// Per-translation terms of every sample (branch-free; vectorises).
+/// Per-translation terms of every sample (branch-free; vectorises). `theta_c`: the rotation
+/// the uniform-angle grid's azimuths are linearised about (the centre of the rotations
+/// scored; exact there, and in the plane everywhere).
 #[inline(always)]
-fn prepare<T: Real>(v: &View, k: &Consts<T>, s: &Samples, c: [f64; 2], sc: &mut Scratch<T>) {
+fn prepare<T: Real>(
+    v: &View,
+    k: &Consts<T>,
+    s: &Samples,
+    c: [f64; 2],
+    theta_c: f64,
+    sc: &mut Scratch<T>,
+) {
     let n = s.val.len();
     sc.row.resize(n, 0);
     sc.wr.resize(n, T::ZERO);
     sc.a.resize(n, T::ZERO);
     sc.b.resize(n, T::ZERO);
+    sc.gain.resize(n, T::ONE);
     sc.ok.resize(n, false);
     let (cx, cy) = (T::of_f64(c[0]), T::of_f64(c[1]));
+    let (cos_c, sin_c, theta_c) = (
+        T::of_f64(theta_c.cos()),
+        T::of_f64(theta_c.sin()),
+        T::of_f64(theta_c),
+    );
     let stride = v.stride;
-    let (px, py) = (&s.px[..n], &s.py[..n]);
+    let (px, py, h2) = (&s.px[..n], &s.py[..n], &s.h2[..n]);
     let (row, wr, ok) = (&mut sc.row[..n], &mut sc.wr[..n], &mut sc.ok[..n]);
-    let (a, b) = (&mut sc.a[..n], &mut sc.b[..n]);
+    let (a, b, gain) = (&mut sc.a[..n], &mut sc.b[..n], &mut sc.gain[..n]);
     for i in 0..n {
         let (dx, dy) = (T::of_f32(px[i]) - cx, T::of_f32(py[i]) - cy);
-        let r = (dx * dx + dy * dy).sqrt();
+        let h2 = T::of_f32(h2[i]);
+        // Slant range: the map's range axis.
+        let r = (dx * dx + dy * dy + h2).sqrt();
         let rb = r * k.inv_range_bin;
         // Range does not change with rotation: out of range here is out for all. NaN fails.
         let inside = r > T::ZERO && rb <= k.max_rb;
@@ -328,11 +349,24 @@ fn prepare<T: Real>(v: &View, k: &Consts<T>, s: &Samples, c: [f64; 2], sc: &mut 
         wr[i] = rb - T::of_index(r0);
         ok[i] = inside;
         if v.sine {
-            // Bearing cosine and sine; r = 0 gives NaN, and `ok` is false then.
+            // Direction cosines over the slant range: their rotation is exact. r = 0 gives
+            // NaN, and `ok` is false then.
             a[i] = dx.div(r);
             b[i] = dy.div(r);
         } else {
-            a[i] = (T::atan2(dy, dx) - k.first) * k.inv_step;
+            // The ground point turned by −θc; its map azimuth asin(y / r) and how fast that
+            // moves with θ about θc (|x| / √(x² + h²): 1 in the plane).
+            let (x, y) = (dx * cos_c + dy * sin_c, dy * cos_c - dx * sin_c);
+            let xh = (x * x + h2).sqrt();
+            let behind = x < T::ZERO;
+            let alpha = T::atan2(y, if behind { T::ZERO - xh } else { xh });
+            let g = if xh > T::ZERO {
+                (if behind { T::ZERO - x } else { x }).div(xh)
+            } else {
+                T::ONE
+            };
+            gain[i] = g;
+            a[i] = (alpha + g * theta_c - k.first) * k.inv_step;
         }
     }
 }
@@ -347,6 +381,7 @@ fn azimuth_bin<T: Real>(
     i: usize,
     a: T,
     b: T,
+    gain: T,
 ) -> (T, bool) {
     let (ab, front) = if sine {
         // Bearing φ − θ: its sine and cosine without trigonometry.
@@ -354,7 +389,7 @@ fn azimuth_bin<T: Real>(
         let cs = a * rb.cos[i] + b * rb.sin[i];
         ((sn - k.first) * k.inv_step, cs >= T::ZERO)
     } else {
-        (a - rb.shift[i], true)
+        (a - gain * rb.shift[i], true)
     };
     let inside = front && ab >= T::ZERO && ab <= k.max_ab;
     // NaN clamps to 0 (`max` returns the other operand).
@@ -381,11 +416,11 @@ fn block_portable<T: Real>(
             continue;
         }
         let x = T::of_f32(s.val[i]);
-        let (a, b, wr) = (sc.a[i], sc.b[i], sc.wr[i]);
+        let (a, b, wr, g) = (sc.a[i], sc.b[i], sc.wr[i], sc.gain[i]);
         let (mut lo, mut hi) = (k.max_ab, T::ZERO);
         let mut all_in = true;
         for j in 0..kpad {
-            let (ab, inside) = azimuth_bin(v.sine, k, rb, j, a, b);
+            let (ab, inside) = azimuth_bin(v.sine, k, rb, j, a, b, g);
             abc[j] = ab;
             m[j] = if inside { T::ONE } else { T::ZERO };
             all_in &= inside || j >= rb.k;
@@ -437,6 +472,11 @@ fn block_portable<T: Real>(
     sums
 }
 
+/// The rotation the azimuths are linearised about: the middle of those scored.
+fn centre_rotation(rots: &[Rot]) -> f64 {
+    rots.get(rots.len() / 2).map_or(0.0, |r| r.theta)
+}
+
 /// Score every rotation in `rots` for the radar translation `c` on the portable path:
 /// `out[k]` is the Pearson correlation of the candidate (c, rots[k]).
 pub(super) fn score_translation_portable<T: Real, O: Score>(
@@ -449,7 +489,7 @@ pub(super) fn score_translation_portable<T: Real, O: Score>(
     sc: &mut Scratch<T>,
 ) {
     let k = Consts::<T>::new(view);
-    prepare(view, &k, s, c, sc);
+    prepare(view, &k, s, c, centre_rotation(rots), sc);
     for (rots, out) in rots.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
         let rb = RotBlock::<T>::new(rots);
         block_portable(view, &k, s, &rb, sc).write(rb.k, min_n, out);
@@ -557,7 +597,7 @@ mod avx2 {
     ) {
         let k = Consts::<f32>::new(view);
         // The same code as the portable path, compiled for AVX2 (it vectorises).
-        prepare(view, &k, s, c, sc);
+        prepare(view, &k, s, c, centre_rotation(rots), sc);
         // Room for whole vectors past the end of the widest line.
         let need = view.stride + 2 * LANES;
         if sc.line.len() < need {
@@ -644,6 +684,7 @@ mod avx2 {
             let x = s.val[i];
             let (a, b, wr) = (sc.a[i], sc.b[i], sc.wr[i]);
             let (av, bv) = (_mm256_set1_ps(a), _mm256_set1_ps(b));
+            let gv = _mm256_set1_ps(sc.gain[i]);
             let mut abc = [zero; NV];
             let mut m = [zero; NV];
             let mut all_in = true;
@@ -658,7 +699,7 @@ mod avx2 {
                     )
                 } else {
                     (
-                        _mm256_sub_ps(av, shift[q]),
+                        _mm256_fnmadd_ps(gv, shift[q], av),
                         _mm256_castsi256_ps(_mm256_set1_epi32(-1)),
                     )
                 };
@@ -771,7 +812,7 @@ mod avx512 {
         sc: &mut Scratch<f32>,
     ) {
         let k = Consts::<f32>::new(view);
-        prepare(view, &k, s, c, sc);
+        prepare(view, &k, s, c, centre_rotation(rots), sc);
         let need = view.stride + 2 * W;
         if sc.line.len() < need {
             sc.line.resize(need, 0.0);
@@ -814,8 +855,8 @@ mod avx512 {
         let mut shift = [zero; NV];
         let mut cos = [zero; NV];
         let mut sin = [zero; NV];
-        // Uniform-angle grids: the azimuth bins are a − shift, so a span of lanes is known
-        // from their extreme shifts.
+        // Uniform-angle grids: the azimuth bins are a − gain·shift, so a span of lanes is
+        // known from their extreme shifts.
         let mut shift_lo = [0.0f32; NV];
         let mut shift_hi = [0.0f32; NV];
         // The real (not padding) lanes of each vector.
@@ -847,12 +888,13 @@ mod avx512 {
                 continue;
             }
             let x = s.val[i];
-            let (a, b, wr) = (sc.a[i], sc.b[i], sc.wr[i]);
-            let (av, bv, wrv, xv) = (
+            let (a, b, wr, g) = (sc.a[i], sc.b[i], sc.wr[i], sc.gain[i]);
+            let (av, bv, wrv, xv, gv) = (
                 _mm512_set1_ps(a),
                 _mm512_set1_ps(b),
                 _mm512_set1_ps(wr),
                 _mm512_set1_ps(x),
+                _mm512_set1_ps(g),
             );
             let row = sc.row[i] as usize;
             let mut all_in = true;
@@ -867,7 +909,7 @@ mod avx512 {
                         _mm512_cmp_ps_mask::<_CMP_GE_OQ>(cs, zero),
                     )
                 } else {
-                    (_mm512_sub_ps(av, shift[q]), 0xffff)
+                    (_mm512_fnmadd_ps(gv, shift[q], av), 0xffff)
                 };
                 // max returns its second operand when the first is NaN: NaN → 0.
                 abc[q] = _mm512_min_ps(_mm512_max_ps(ab, zero), max_ab);
@@ -888,9 +930,16 @@ mod avx512 {
                     }
                     (_mm512_reduce_min_ps(lo), _mm512_reduce_max_ps(hi))
                 } else if q1 - q0 == NV {
-                    (clamp(a - block_shift_hi), clamp(a - block_shift_lo))
+                    // a − g·shift, fused like the vector's (gain ≥ 0: monotone in the shift).
+                    (
+                        clamp(g.mul_add(-block_shift_hi, a)),
+                        clamp(g.mul_add(-block_shift_lo, a)),
+                    )
                 } else {
-                    (clamp(a - shift_hi[q0]), clamp(a - shift_lo[q0]))
+                    (
+                        clamp(g.mul_add(-shift_hi[q0], a)),
+                        clamp(g.mul_add(-shift_lo[q0], a)),
+                    )
                 };
                 (lo.trunc_index(), hi.trunc_index() + 1)
             };
@@ -1029,21 +1078,23 @@ fn reference_pairs(view: &View, s: &Samples, cand: [f64; 3]) -> Vec<(f64, f64)> 
     let range_bin = 1.0 / view.inv_range_bin;
     let step = 1.0 / view.inv_step;
     let mut pairs = Vec::new();
-    for ((&px, &py), &x) in s.px.iter().zip(&s.py).zip(&s.val) {
+    for (((&px, &py), &h2), &x) in s.px.iter().zip(&s.py).zip(&s.h2).zip(&s.val) {
         let (dx, dy) = (px as f64 - cand[0], py as f64 - cand[1]);
-        let r = dx.hypot(dy);
+        let Some((r, u, front)) = slant_direction(dx, dy, h2 as f64, cand[2]) else {
+            continue;
+        };
         let rb = r / range_bin;
-        if !(r > 0.0 && rb <= view.max_rb) {
+        if rb > view.max_rb {
             continue;
         }
-        let bearing = dy.atan2(dx) - cand[2];
+        // Behind the radar is outside every map (they span at most ±90°).
+        if !front {
+            continue;
+        }
         let ab = if view.sine {
-            if bearing.cos() < 0.0 {
-                continue;
-            }
-            (bearing.sin() - view.first) / step
+            (u - view.first) / step
         } else {
-            (bearing - view.first) / step
+            (u.asin() - view.first) / step
         };
         if !(ab >= 0.0 && ab <= view.max_ab) {
             continue;
@@ -1056,6 +1107,17 @@ fn reference_pairs(view: &View, s: &Samples, cand: [f64; 3]) -> Vec<(f64, f64)> 
         pairs.push((x as f64, lo * (1.0 - wa) + hi * wa));
     }
     pairs
+}
+
+/// Where a point `(dx, dy)` of the ground plane relative to the radar, `h2` (height²) above
+/// or below it, appears once the radar has turned by `theta`: its slant range, the y
+/// direction cosine (the sine of its map azimuth: a linear array measures sin β · cos el),
+/// and whether it is in front. `None` at the radar itself.
+pub(super) fn slant_direction(dx: f64, dy: f64, h2: f64, theta: f64) -> Option<(f64, f64, bool)> {
+    let (s, c) = theta.sin_cos();
+    let (x, y) = (dx * c + dy * s, dy * c - dx * s);
+    let r = (x * x + y * y + h2).sqrt();
+    (r > 0.0).then(|| (r, y / r, x >= 0.0))
 }
 
 /// Two-pass Pearson with the running sums' conventions (−∞ below `min_n`, 0 if constant).
@@ -1159,6 +1221,7 @@ mod tests {
                 .map(|_| Blob {
                     x_m: rng.next(1.0, 18.0),
                     y_m: rng.next(-14.0, 14.0),
+                    z_m: 0.0,
                     power: 10f64.powf(rng.next(3.5, 6.5)),
                 })
                 .collect(),
