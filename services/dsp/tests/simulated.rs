@@ -287,3 +287,36 @@ fn iwr1443_azimuths_are_unbiased_across_the_field_of_view() {
         );
     }
 }
+
+/// A linear array measures sin(az)·cos(el): a scatterer above the radar shows at the smaller
+/// azimuth asin(sin az · cos el) in P(R, θ) and among the keypoints, which also carry its
+/// elevation from the IWR1443's raised transmitter (measured: 30° at 35° elevation shows at
+/// 24.1°, elevation 35.4°). The grid search relies on both.
+#[test]
+fn iwr1443_an_elevated_scatterer_shows_at_the_compressed_azimuth_with_its_elevation() {
+    let radar = RadarConfig::preset("iwr1443").unwrap();
+    let mut p = Processor::new(&radar, &DspConfig::default()).unwrap();
+    for (az, el) in [
+        (30.0f64, 20.0f64),
+        (30.0, 35.0),
+        (-45.0, 25.0),
+        (60.0, 30.0),
+    ] {
+        let target = point(&radar, 5.0, az.to_radians(), el.to_radians(), 1.0);
+        p.process_samples(&render(&scene(&radar, vec![target], 0.0, 3)));
+        let out = p.output();
+        let det = strongest(&out.detections);
+        let key = strongest(&out.keypoints);
+        let shown = (az.to_radians().sin() * el.to_radians().cos())
+            .asin()
+            .to_degrees();
+        let (det_az, key_az, key_el) = (
+            (det.azimuth_rad as f64).to_degrees(),
+            (key.azimuth_rad as f64).to_degrees(),
+            (key.elevation_rad as f64).to_degrees(),
+        );
+        eprintln!("az {az}° el {el}°: shown at {shown:.2}°; P(R, θ) peak {det_az:.2}°, keypoint {key_az:.2}° elevation {key_el:.2}°");
+        assert!((det_az - shown).abs() < 0.2 && (key_az - shown).abs() < 0.2);
+        assert!((key_el - el).abs() < 1.0, "elevation {key_el} for {el}");
+    }
+}
