@@ -108,7 +108,8 @@ pub fn fuse_measurement(
     );
     let si = (predicted_cov + measured_cov).try_inverse()?;
     let m2 = (d.transpose() * si * d)[0];
-    if !(m2 <= max_sigma * max_sigma) {
+    // NaN (a degenerate covariance) is a disagreement too.
+    if m2.is_nan() || m2 > max_sigma * max_sigma {
         tracing::debug!(
             ?measured,
             ?predicted,
