@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! cargo run --release --example grid_turns -- RUN_DIR [key=value ...]
-//! cargo run --release --example grid_turns -- /tmp/f2 keyframe.enabled=false grid.roi_half_azimuth_bins=3
+//! cargo run --release --example grid_turns -- /tmp/f2 keyframe.enabled=true grid.max_elevation_deg=0.0
 //! ```
 //! `RUN_DIR` holds `recording.mcap` (with `config`, `range_azimuth` and `keypoints`) and
 //! `groundtruth.tum`; each `key=value` is a TOML line of the matcher's `[process.matcher]`
@@ -127,11 +127,33 @@ fn main() -> Result<()> {
     // Yaw relative to the first pose, unwrapped along the run.
     let (g0, e0) = (gt[pairs[0].0].yaw, est[pairs[0].1].yaw);
     let mut yaw_err2 = 0.0;
+    // The open segment: a turn (Σ true, Σ estimated yaw) or a straight (Σ drift, frames).
     let (mut turn_gt, mut turn_est, mut in_turn) = (0.0, 0.0, false);
     let (mut sum_gt, mut sum_est) = (0.0, 0.0);
     let mut straight_drift = 0.0;
     let (mut seg_drift, mut seg_frames) = (0.0, 0u32);
     let (mut seg_sq, mut segs) = (0.0, 0u32);
+    let mut close_turn = |turn_gt: f64, turn_est: f64| {
+        println!(
+            "  {:8.2}° → {:8.2}°  (×{:.4}, error {:+.2}°)",
+            turn_gt.to_degrees(),
+            turn_est.to_degrees(),
+            turn_est / turn_gt,
+            (turn_est - turn_gt).to_degrees()
+        );
+        sum_gt += turn_gt.abs();
+        sum_est += turn_est * turn_gt.signum();
+    };
+    let mut close_straight = |seg_drift: f64, seg_frames: u32| {
+        if seg_frames > 1 {
+            seg_sq += seg_drift * seg_drift;
+            segs += 1;
+            println!(
+                "  straight: {seg_frames:4} frames, yaw drift {:+.2}°",
+                seg_drift.to_degrees()
+            );
+        }
+    };
     println!("straights and turns (ground truth vs odometry):");
     for w in pairs.windows(2) {
         let (a, b) = (w[0], w[1]);
@@ -139,38 +161,28 @@ fn main() -> Result<()> {
         let de = wrap_angle(est[b.1].yaw - est[a.1].yaw);
         let dt = (gt[b.0].stamp_ns - gt[a.0].stamp_ns) as f64 * 1e-9;
         let turning = dt > 0.0 && (dg / dt).abs() > TURN_RATE;
+        if turning && !in_turn {
+            close_straight(seg_drift, seg_frames);
+            (seg_drift, seg_frames, in_turn) = (0.0, 0, true);
+        } else if !turning && in_turn {
+            close_turn(turn_gt, turn_est);
+            (turn_gt, turn_est, in_turn) = (0.0, 0.0, false);
+        }
         if turning {
             turn_gt += dg;
             turn_est += de;
-            in_turn = true;
         } else {
             straight_drift += de - dg;
             seg_drift += de - dg;
             seg_frames += 1;
-            if in_turn {
-                if seg_frames > 1 {
-                    seg_sq += seg_drift * seg_drift;
-                    segs += 1;
-                    println!(
-                        "  straight: {seg_frames:4} frames, yaw drift {:+.2}°",
-                        seg_drift.to_degrees()
-                    );
-                }
-                (seg_drift, seg_frames) = (0.0, 0);
-                println!(
-                    "  {:8.2}° → {:8.2}°  (×{:.4}, error {:+.2}°)",
-                    turn_gt.to_degrees(),
-                    turn_est.to_degrees(),
-                    turn_est / turn_gt,
-                    (turn_est - turn_gt).to_degrees()
-                );
-                sum_gt += turn_gt.abs();
-                sum_est += turn_est * turn_gt.signum();
-                (turn_gt, turn_est, in_turn) = (0.0, 0.0, false);
-            }
         }
         let e = wrap_angle((est[b.1].yaw - e0) - (gt[b.0].yaw - g0));
         yaw_err2 += e * e;
+    }
+    if in_turn {
+        close_turn(turn_gt, turn_est);
+    } else {
+        close_straight(seg_drift, seg_frames);
     }
     println!(
         "frames {}, invalid steps {invalid}, keyframes {}; all turns ×{:.4}; yaw drift on the straights {:+.2}° (rms per straight {:.2}°); ATE_yaw rmse {:.3}°",

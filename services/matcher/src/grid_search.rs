@@ -17,9 +17,11 @@
 //! Hessian, the covariance. Flat, ambiguous or weak score surfaces give `valid = false`.
 //!
 //! The candidates are searched as the *radar's* motion in its own frame (identical to the
-//! platform's motion when the radar sits at `base_link`) because then a rotation is a pure
-//! shift of every point's azimuth about a fixed centre: each ROI point's range and bearing
-//! from a candidate translation are computed once and reused for all rotations (see the
+//! platform's motion when the radar sits at `base_link`) because then a rotation is (in the
+//! plane) a pure shift of every point's azimuth about a fixed centre, and for a point above
+//! or below the radar a shift scaled by a per-point gain: each ROI point's range and
+//! direction from a candidate translation are computed once and reused for all rotations
+//! (see the
 //! `kernel` submodule for how the scorer is organised, and [`Scorer`] for the plain
 //! reference it is tested against). The result is converted to the platform step through
 //! the mount.
@@ -178,6 +180,7 @@ pub struct GridSearchConfig {
     /// matched as if in the plane, a turn moves it by less than the turn (by cos el · cos β /
     /// cos α) and every turn comes out short. With the height the candidate motion moves
     /// the ROI in the ground plane and the map is read where the point then appears.
+    /// Keypoints with a larger (or no finite) elevation are matched in the plane.
     pub max_elevation_deg: f64,
 }
 
@@ -1607,16 +1610,35 @@ pub struct GridOdometryConfig {
     /// Fuse the ego-velocity measured by the keypoints' Doppler into each step.
     pub doppler: DopplerConfig,
     /// Match each frame against a keyframe too ([`crate::keyframe`]), with the fine grid
-    /// only, around the pose the frame-to-frame steps predict.
+    /// only, around the pose the frame-to-frame steps predict. Fields left out take
+    /// [`grid_keyframe_default`]'s values, not ICP's.
+    #[serde(deserialize_with = "grid_keyframe")]
     pub keyframe: KeyframeConfig,
+}
+
+/// A `[keyframe]` table onto [`grid_keyframe_default`].
+fn grid_keyframe<'de, D: serde::Deserializer<'de>>(d: D) -> Result<KeyframeConfig, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Given {
+        enabled: Option<bool>,
+        max_frames: Option<u32>,
+        min_shared_fraction: Option<f64>,
+        max_disagreement_sigma: Option<f64>,
+    }
+    let g = Given::deserialize(d)?;
+    let mut k = grid_keyframe_default();
+    k.enabled = g.enabled.unwrap_or(k.enabled);
+    k.max_frames = g.max_frames.unwrap_or(k.max_frames);
+    k.min_shared_fraction = g.min_shared_fraction.unwrap_or(k.min_shared_fraction);
+    k.max_disagreement_sigma = g.max_disagreement_sigma.unwrap_or(k.max_disagreement_sigma);
+    Ok(k)
 }
 
 /// The grid search's keyframe defaults: the scene a radar map shows changes faster than
 /// the set of tracked pillars, so keyframes are replaced sooner than ICP's. Off by default:
-/// on the simulated warehouse flights keyframes cut the yaw drift along the straights (RMS
-/// per straight 1.21 / 0.87 / 1.86° against 2.03 / 1.52 / 1.94° on flights 1–3) but not the
-/// ~1.5 % underestimate of every turn, which the straights' drift happened to offset; the
-/// flights' yaw ATE gets worse on two of three (`examples/grid_turns.rs` measures both).
+/// on the simulated warehouse flights they make the yaw ATE worse (README, "Where the yaw
+/// error comes from"; `examples/grid_turns.rs` measures it).
 pub fn grid_keyframe_default() -> KeyframeConfig {
     KeyframeConfig {
         enabled: false,

@@ -673,6 +673,20 @@ fn fly(cfg: GridOdometryConfig) -> (f64, f64, u64) {
 }
 
 #[test]
+fn a_partial_keyframe_table_keeps_the_grid_searchs_own_defaults() {
+    let cfg: GridOdometryConfig = toml::from_str("keyframe.enabled = true\n").unwrap();
+    let want = egoradar_matcher::grid_search::grid_keyframe_default();
+    assert!(cfg.keyframe.enabled);
+    assert_eq!(cfg.keyframe.max_frames, want.max_frames);
+    assert_eq!(cfg.keyframe.min_shared_fraction, want.min_shared_fraction);
+    assert!(toml::from_str::<GridOdometryConfig>("keyframe.every = 3\n").is_err());
+    assert_eq!(
+        toml::from_str::<GridOdometryConfig>("").unwrap().keyframe,
+        want
+    );
+}
+
+#[test]
 fn keyframes_cut_the_drift_of_a_turning_flight() {
     let mut cfg = GridOdometryConfig::default();
     // Doppler is not simulated here (the blobs' keypoints carry none): the grid alone.

@@ -3,21 +3,25 @@
 //! positions, for a whole block of candidate rotations at once.
 //!
 //! What it computes, per candidate (c, θ) (see [`reference_score`], the same definition
-//! written out plainly, in `f64`, one candidate at a time): each ROI sample `p` (previous
-//! radar frame) is seen at `d = p − c`, range `|d|`, bearing `atan2(d) − θ`; it counts when
-//! its range bin is in `(0, n_range − 1]` and its azimuth bin (uniform-angle grid: linear in
-//! the bearing; sine grid: linear in its sine, and in front of the radar) in
-//! `[0, n_azimuth − 1]`; the current scan is read there bilinearly in (range bin, azimuth
-//! bin); the score is Pearson's r of the counted (previous value, current value) pairs, −∞
-//! with fewer than `min_n` of them, 0 when either side is constant.
+//! written out plainly, in `f64`, one candidate at a time): each ROI sample `p` (ground
+//! plane, previous radar frame; height² `h2` above or below the radar) is seen at
+//! `d = R(−θ)(p − c)`, slant range `√(|d|² + h2)`, direction cosine `u = d_y / range` (what a
+//! linear array measures: the sine of the map azimuth); it counts when it is in front of
+//! the radar, its range bin is in `(0, n_range − 1]` and its azimuth bin (uniform-angle grid:
+//! linear in asin u; sine grid: linear in u) in `[0, n_azimuth − 1]`; the current scan is
+//! read there bilinearly in (range bin, azimuth bin); the score is Pearson's r of the counted
+//! (previous value, current value) pairs, −∞ with fewer than `min_n` of them, 0 when either
+//! side is constant. In the plane (`h2 = 0`) the azimuth is the bearing `atan2(d)`.
 //!
 //! How it is organised (the hot loop of the search; seed 001's grids score 9261 + 729·k
 //! candidates × 1600 samples per frame):
 //!
-//! - per translation, once per sample (not per rotation): range, range bin and weight, and
-//!   the bearing (uniform-angle grid: its azimuth bin at θ = 0, so that a rotation is a
-//!   subtraction; sine grid: its cosine and sine, so that a rotation is two multiply-adds,
-//!   no trigonometry). This pass is branch-free and vectorises.
+//! - per translation, once per sample (not per rotation): slant range, range bin and
+//!   weight, and the direction (uniform-angle grid: its azimuth bin linearised about the
+//!   centre rotation θc, exact there and in the plane, and the bins it moves per bin of
+//!   rotation, `gain` = 1 in the plane, so that a rotation is one multiply-add; sine grid:
+//!   its direction cosines over the slant range, so that a rotation is two multiply-adds,
+//!   exact, no trigonometry). This pass is branch-free and vectorises.
 //! - per sample, for a block of up to [`BLOCK`] rotations: the azimuth bins of all the
 //!   rotations (one vector op per 8 or 16 rotations), their span, the range-interpolated
 //!   line of the current scan over that span (contiguous loads: the bilinear read's range
