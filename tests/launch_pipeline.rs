@@ -320,8 +320,12 @@ fn topic_tools_see_a_running_pipeline() {
 fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() {
     let tmp = tempfile::tempdir().unwrap();
     let live = tmp.path().join("live");
+    // Raw channels only: this test is about the replay, and on two busy cores (the other
+    // pipeline tests run beside it) the Foxglove conversion of every range-Doppler and
+    // range-azimuth image slowed the recorder enough to miss a ground-truth message once.
     let out = launch(launch_file("wheelchair-1kmh.toml"), &live)
         .args(["--set", "capture.max_frames=40"])
+        .args(["--set", "recorder.foxglove=false"])
         .output()
         .unwrap();
     assert_ok(&out);
