@@ -26,8 +26,10 @@
 //! reference it is tested against). The result is converted to the platform step through
 //! the mount.
 
-use crate::keyframe::{compose_with_covariance, fuse_measurement, KeyframeConfig};
-use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
+use crate::keyframe::{fuse_measurement, KeyframeConfig};
+use crate::odometry::{
+    compose_with_covariance, Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist,
+};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{
     Detection, RangeAzimuthHeader, AZIMUTH_GRID_UNIFORM_ANGLE, AZIMUTH_GRID_UNIFORM_SINE,
@@ -1013,8 +1015,8 @@ impl GridMatcher {
 
     /// Only the fine stage, around `initial` (re-centred as in [`GridMatcher::match_scans`]):
     /// for a match whose motion is already known to within the fine grid, such as a frame
-    /// against its keyframe predicted by the frame-to-frame steps. A tenth of the cost of the
-    /// full search. Without the coarse surface there is no flatness or ambiguity test: the
+    /// against its keyframe predicted by the frame-to-frame steps. Seed 001's fine grid is 729
+    /// candidates against the coarse grid's 9261. Without the coarse surface there is no flatness or ambiguity test: the
     /// caller's prediction gates the result instead; a best still on the fine grid's edge is
     /// [`GridStatus::AtSearchBoundary`].
     pub fn refine_scans(

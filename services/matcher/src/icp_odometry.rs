@@ -6,10 +6,10 @@ use crate::icp::{
     icp_weighted, icp_with_pairs_weighted, IcpConfig, IcpConfigError, IcpResult, IcpStatus, Point,
     PointCovariances,
 };
-use crate::keyframe::{compose_with_covariance, fuse_measurement, KeyframeConfig};
+use crate::keyframe::{fuse_measurement, KeyframeConfig};
 use crate::odometry::{
-    platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
-    Twist,
+    compose_with_covariance, platform_step_from_point_transform, Odometry, OdometryConfig,
+    OdometryOutput, StepEstimate, Twist,
 };
 use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use egoradar_types::Se2;

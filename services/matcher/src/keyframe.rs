@@ -1,5 +1,6 @@
 //! Matching against a keyframe: the pose relative to the keyframe as a small Kalman filter,
-//! shared by the ICP and the grid-search drivers.
+//! shared by the ICP and the grid-search drivers (predicted with
+//! [`crate::odometry::compose_with_covariance`]).
 //!
 //! Chaining frame-to-frame steps adds each step's error as a random walk over every frame.
 //! Measuring each pose against a keyframe accumulates the measurement error only once per
@@ -63,32 +64,6 @@ impl KeyframeConfig {
         }
         Ok(())
     }
-}
-
-/// `a ∘ b` and its covariance to first order, for independent `a` and `b`.
-pub fn compose_with_covariance(
-    a: Se2,
-    cov_a: &Matrix3<f64>,
-    b: Se2,
-    cov_b: &Matrix3<f64>,
-) -> (Se2, Matrix3<f64>) {
-    let (s, c) = a.yaw.sin_cos();
-    let fa = Matrix3::new(
-        1.0,
-        0.0,
-        -s * b.x - c * b.y,
-        0.0,
-        1.0,
-        c * b.x - s * b.y,
-        0.0,
-        0.0,
-        1.0,
-    );
-    let fb = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
-    (
-        a.compose(&b),
-        fa * cov_a * fa.transpose() + fb * cov_b * fb.transpose(),
-    )
 }
 
 /// The Kalman update of the relative pose `predicted` (covariance `predicted_cov`) by a

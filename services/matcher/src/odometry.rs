@@ -197,21 +197,7 @@ impl Odometry {
         self.steps += 1;
 
         // X' = X ∘ U: P' = Fx P Fxᵀ + Fu Q Fuᵀ.
-        let (s, c) = self.pose.yaw.sin_cos();
-        let fx = Matrix3::new(
-            1.0,
-            0.0,
-            -s * step.x - c * step.y,
-            0.0,
-            1.0,
-            c * step.x - s * step.y,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let fu = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
-        self.pose_cov = fx * self.pose_cov * fx.transpose() + fu * q * fu.transpose();
-        self.pose = self.pose.compose(&step);
+        (self.pose, self.pose_cov) = compose_with_covariance(self.pose, &self.pose_cov, step, &q);
 
         let mut cov9 = [0.0; 9];
         for r in 0..3 {
@@ -243,6 +229,32 @@ impl Odometry {
             pose_covariance: self.pose_cov,
         }
     }
+}
+
+/// `a ∘ b` and its covariance to first order, for independent `a` and `b`.
+pub fn compose_with_covariance(
+    a: Se2,
+    cov_a: &Matrix3<f64>,
+    b: Se2,
+    cov_b: &Matrix3<f64>,
+) -> (Se2, Matrix3<f64>) {
+    let (s, c) = a.yaw.sin_cos();
+    let fa = Matrix3::new(
+        1.0,
+        0.0,
+        -s * b.x - c * b.y,
+        0.0,
+        1.0,
+        c * b.x - s * b.y,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let fb = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+    (
+        a.compose(&b),
+        fa * cov_a * fa.transpose() + fb * cov_b * fb.transpose(),
+    )
 }
 
 #[cfg(test)]

@@ -783,17 +783,28 @@ impl Converter {
         // positive velocity, left to right.
         let pixels = b_scope(&db, n_doppler, n_range, false);
         self.db_scratch = db;
-        let image = fg::RawImage {
-            timestamp: Some(ts),
-            frame_id: self.sensor.clone(),
-            width: n_doppler as u32,
-            height: n_range as u32,
-            encoding: "mono8".into(),
-            step: n_doppler as u32,
-            data: pixels.into(),
-        };
+        let image = self.mono8(ts, n_doppler, n_range, pixels);
         out.push(message(VizChannel::RangeDopplerImage, stamp, &image)?);
         Ok(())
+    }
+
+    /// A `width × height` 8-bit grey image in the radar's frame, rows packed.
+    fn mono8(
+        &self,
+        ts: fg::Timestamp,
+        width: usize,
+        height: usize,
+        pixels: Vec<u8>,
+    ) -> fg::RawImage {
+        fg::RawImage {
+            timestamp: Some(ts),
+            frame_id: self.sensor.clone(),
+            width: width as u32,
+            height: height as u32,
+            encoding: "mono8".into(),
+            step: width as u32,
+            data: pixels.into(),
+        }
     }
 
     fn render_map(
@@ -807,15 +818,7 @@ impl Converter {
         // B-scope image: top row the farthest range, leftmost column the leftmost azimuth.
         let (w, hgt) = (g.n_azimuth, g.n_range);
         let pixels = b_scope(db, w, hgt, g.azimuth_step > 0.0);
-        let image = fg::RawImage {
-            timestamp: Some(ts),
-            frame_id: self.sensor.clone(),
-            width: w as u32,
-            height: hgt as u32,
-            encoding: "mono8".into(),
-            step: w as u32,
-            data: pixels.into(),
-        };
+        let image = self.mono8(ts, w, hgt, pixels);
         out.push(message(VizChannel::RangeAzimuthImage, stamp, &image)?);
 
         // Cartesian grid in the radar frame.
