@@ -95,9 +95,10 @@ fn bench_posegraph() {
             .sum::<f64>()
             / s.truth.len() as f64;
         println!(
-            "  {name}: {:.3} s (median of 3, budget 1 s), {} iterations, converged {}, χ² {:.4e} -> {:.4e}, position RMSE vs truth {:.3} m",
+            "  {name}: {:.3} s (median of 3, budget 1 s), {} iterations ({} factorisations), converged {}, χ² {:.4e} -> {:.4e}, position RMSE vs truth {:.3} m",
             median(times),
             r.iterations,
+            r.factorisations,
             r.converged,
             r.initial_chi2,
             r.final_chi2,

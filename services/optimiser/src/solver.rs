@@ -102,12 +102,17 @@ pub struct SolverOptions {
     pub lm_tau: f64,
     /// Threads for the factorisation: 1 sequential, 0 all of rayon's.
     pub threads: usize,
-    /// Graduated kernel for DCS and Cauchy: start the width at the median edge χ² (when that
-    /// is larger) and halve it each iteration down to `kernel_width`. Far from the solution
-    /// (odometry drift of metres) a redescending kernel sees every loop as an outlier and
-    /// would never close one; a false loop is still a minority that stands out once the
-    /// true loops have pulled the graph together.
+    /// Graduated kernel for DCS and Cauchy: start the width at the edge χ² below which
+    /// `kernel_annealing_quantile` of the edges lie (when that is larger), then halve it each
+    /// iteration, or drop it to the median edge χ², down to `kernel_width`. Far from the
+    /// solution (odometry drift of metres) a redescending kernel sees every loop as an
+    /// outlier and closes them only slowly, if at all; a false loop is still a minority that
+    /// stands out once the true loops have pulled the graph together.
     pub kernel_annealing: bool,
+    /// In (0, 1]. Above a half, so that the start is wide even when half the edges are
+    /// odometry that agrees with itself: with the median, a graph with as many loop edges as
+    /// odometry edges starts at Φ and DCS takes 19 iterations instead of 11 (the benchmark).
+    pub kernel_annealing_quantile: f64,
 }
 
 impl Default for SolverOptions {
@@ -118,11 +123,14 @@ impl Default for SolverOptions {
             // χ² of a 3-DoF inlier is below 11.3 with 99 % probability.
             kernel_width: 10.0,
             max_iterations: 100,
+            // Not looser: under DCS the cost can creep for a few iterations while loops switch
+            // back in (at 1e-5 LM stops on such a plateau in the 1500-pose test graph).
             relative_tolerance: 1e-6,
             step_tolerance: 1e-10,
             lm_tau: 1e-5,
             threads: 1,
             kernel_annealing: true,
+            kernel_annealing_quantile: 0.75,
         }
     }
 }
@@ -138,6 +146,9 @@ pub struct SolveReport {
     pub final_robust_cost: f64,
     /// Outer iterations (one linearisation each; rejected LM trials are not counted).
     pub iterations: usize,
+    /// Numeric Cholesky factorisations, the dominant cost (LM refactors after each rejected
+    /// damping).
+    pub factorisations: usize,
     pub converged: bool,
     pub algorithm: Algorithm,
     pub kernel: RobustKernel,
@@ -306,8 +317,8 @@ fn costs(graph: &PoseGraph, poses: &[Se2], opts: &SolverOptions, width: f64) -> 
     (chi2, robust)
 }
 
-/// The median over edges of χ²_e (0 without edges).
-fn median_chi2(graph: &PoseGraph, poses: &[Se2]) -> f64 {
+/// The `q` quantile over edges of χ²_e (0 without edges); `q` in [0, 1].
+fn quantile_chi2(graph: &PoseGraph, poses: &[Se2], q: f64) -> f64 {
     let mut e2: Vec<f64> = graph
         .edges
         .iter()
@@ -321,8 +332,8 @@ fn median_chi2(graph: &PoseGraph, poses: &[Se2]) -> f64 {
     if e2.is_empty() {
         return 0.0;
     }
-    let mid = e2.len() / 2;
-    *e2.select_nth_unstable_by(mid, f64::total_cmp).1
+    let k = ((e2.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    *e2.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 /// Fill H (upper CSC values) and b = Σ Jᵀ w Ω e at `poses`.
@@ -554,6 +565,12 @@ pub fn optimise(
             opts.kernel_width
         )));
     }
+    if !(opts.kernel_annealing_quantile > 0.0 && opts.kernel_annealing_quantile <= 1.0) {
+        return Err(OptimiserError::Solver(format!(
+            "kernel annealing quantile must be in (0, 1], got {}",
+            opts.kernel_annealing_quantile
+        )));
+    }
     let mut warnings = Vec::new();
     let held = held_vertices(graph, &mut warnings);
     for w in &warnings {
@@ -568,6 +585,7 @@ pub fn optimise(
         initial_robust_cost: cost0,
         final_robust_cost: cost0,
         iterations: 0,
+        factorisations: 0,
         converged: false,
         algorithm: opts.algorithm,
         kernel: opts.kernel,
@@ -599,10 +617,10 @@ pub fn optimise(
     // The annealed width, in the kernel's own units (Φ for DCS, δ for Cauchy).
     let mut width = opts.kernel_width;
     if opts.kernel_annealing && matches!(opts.kernel, RobustKernel::Dcs | RobustKernel::Cauchy) {
-        let median = median_chi2(graph, &poses);
+        let start = quantile_chi2(graph, &poses, opts.kernel_annealing_quantile);
         width = match opts.kernel {
-            RobustKernel::Dcs => width.max(median),
-            _ => width.max(median.sqrt()),
+            RobustKernel::Dcs => width.max(start),
+            _ => width.max(start.sqrt()),
         };
     }
     let mut cost = costs(graph, &poses, opts, width).1;
@@ -618,6 +636,7 @@ pub fn optimise(
                 for (d, g) in dx.iter_mut().zip(&b) {
                     *d = -g;
                 }
+                report.factorisations += 1;
                 if !chol.solve(&st, &h, &mut dx) {
                     return Err(OptimiserError::Solver(
                         "Gauss–Newton: the Hessian is not positive definite (degenerate information?); try Levenberg–Marquardt"
@@ -659,6 +678,7 @@ pub fn optimise(
                     for (d, g) in dx.iter_mut().zip(&b) {
                         *d = -g;
                     }
+                    report.factorisations += 1;
                     if !chol.solve(&st, &h_damped, &mut dx) {
                         lambda *= nu;
                         nu *= 2.0;
@@ -701,7 +721,7 @@ pub fn optimise(
         if annealing {
             // Halve the width, or drop it at once to the median χ² once the graph has come
             // together (the median edge is an inlier).
-            let median = median_chi2(graph, &poses);
+            let median = quantile_chi2(graph, &poses, 0.5);
             let median = match opts.kernel {
                 RobustKernel::Dcs => median,
                 _ => median.sqrt(),

@@ -271,6 +271,52 @@ fn bad_options_are_refused() {
         ..SolverOptions::default()
     };
     assert!(optimise(&mut g, &o).is_err());
+    for q in [0.0, 1.5, f64::NAN] {
+        let o = SolverOptions {
+            kernel_annealing_quantile: q,
+            ..SolverOptions::default()
+        };
+        assert!(optimise(&mut g, &o).is_err(), "quantile {q}");
+    }
+}
+
+#[test]
+fn annealing_from_the_median_or_the_upper_quantile_reaches_the_same_minimum() {
+    // Half the edges are loops far from agreeing with the drifted odometry. (On the
+    // benchmark's 10,000-pose graph the median edge is an inlier, annealing from it starts at
+    // Φ and DCS takes 19 iterations; from the 75 % quantile, 11.)
+    let s = manhattan(&ManhattanConfig {
+        poses: 1500,
+        loop_edges: 1500,
+        size: 16,
+        seed: 13,
+        ..ManhattanConfig::default()
+    });
+    let solve = |q: f64| {
+        let mut g = s.graph.clone();
+        let r = optimise(
+            &mut g,
+            &SolverOptions {
+                kernel_annealing_quantile: q,
+                ..SolverOptions::default()
+            },
+        )
+        .unwrap();
+        (r, max_error(&g.poses(), &s.truth))
+    };
+    let (median, median_err) = solve(0.5);
+    let (upper, upper_err) = solve(0.75);
+    assert!(median.converged && upper.converged);
+    assert!(
+        median_err < 0.3 && upper_err < 0.3,
+        "{median_err} {upper_err}"
+    );
+    assert!(
+        (median.final_chi2 - upper.final_chi2).abs() < 1e-3 * median.final_chi2,
+        "{} vs {}",
+        median.final_chi2,
+        upper.final_chi2
+    );
 }
 
 #[test]
