@@ -1627,6 +1627,7 @@ fn grid_keyframe<'de, D: serde::Deserializer<'de>>(d: D) -> Result<KeyframeConfi
         max_frames: Option<u32>,
         min_shared_fraction: Option<f64>,
         max_disagreement_sigma: Option<f64>,
+        max_rotation_deg: Option<f64>,
     }
     let g = Given::deserialize(d)?;
     let mut k = grid_keyframe_default();
@@ -1634,19 +1635,24 @@ fn grid_keyframe<'de, D: serde::Deserializer<'de>>(d: D) -> Result<KeyframeConfi
     k.max_frames = g.max_frames.unwrap_or(k.max_frames);
     k.min_shared_fraction = g.min_shared_fraction.unwrap_or(k.min_shared_fraction);
     k.max_disagreement_sigma = g.max_disagreement_sigma.unwrap_or(k.max_disagreement_sigma);
+    k.max_rotation_deg = g.max_rotation_deg.unwrap_or(k.max_rotation_deg);
     Ok(k)
 }
 
 /// The grid search's keyframe defaults: the scene a radar map shows changes faster than
-/// the set of tracked pillars, so keyframes are replaced sooner than ICP's. Off by default:
-/// on the simulated warehouse flights they make the yaw ATE worse (README, "Where the yaw
-/// error comes from"; `examples/grid_turns.rs` measures it).
+/// the set of tracked pillars, so keyframes are replaced sooner than ICP's, and after at
+/// most 4° of turn. Matched across a wider turn, the keyframe's overlap lies at the edge of
+/// the field of view and the turns came out short (×0.989 on warehouse flight 2, against
+/// ×0.995 frame to frame), which cost more than the keyframes saved on the straights; with
+/// the limit they keep both (README, "Where the yaw error comes from";
+/// `examples/grid_turns.rs` measures it).
 pub fn grid_keyframe_default() -> KeyframeConfig {
     KeyframeConfig {
-        enabled: false,
+        enabled: true,
         max_frames: 20,
         min_shared_fraction: 0.7,
         max_disagreement_sigma: 5.0,
+        max_rotation_deg: 4.0,
     }
 }
 
@@ -2017,8 +2023,8 @@ impl GridOdometry {
                         kcfg.max_disagreement_sigma,
                     ) {
                         (rel, rel_cov) = fused;
-                        keep = m.samples_overlapping as f64
-                            >= kcfg.min_shared_fraction * m.samples as f64;
+                        keep = kcfg
+                            .keeps(&rel, m.samples_overlapping as f64 / m.samples.max(1) as f64);
                     }
                 }
             }

@@ -339,7 +339,7 @@ impl IcpOdometry {
                     } else {
                         shared_ids(&kf.frame, frame).len()
                     };
-                    keep = shared as f64 >= kcfg.min_shared_fraction * frame.points.len() as f64;
+                    keep = kcfg.keeps(&rel, shared as f64 / frame.points.len().max(1) as f64);
                 }
             }
             if rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() {

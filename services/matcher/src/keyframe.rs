@@ -28,6 +28,10 @@ pub struct KeyframeConfig {
     /// The keyframe match must agree with the prediction within this many sigmas (of their
     /// combined covariance), else the frame-to-frame step is used and the keyframe replaced.
     pub max_disagreement_sigma: f64,
+    /// A new keyframe once the pose has turned more than this from it, degrees. The wider
+    /// the rotation, the more of the keyframe's overlap lies near the edge of the field of
+    /// view, where azimuths are least precise.
+    pub max_rotation_deg: f64,
 }
 
 impl Default for KeyframeConfig {
@@ -37,6 +41,7 @@ impl Default for KeyframeConfig {
             max_frames: 100,
             min_shared_fraction: 0.4,
             max_disagreement_sigma: 5.0,
+            max_rotation_deg: 180.0,
         }
     }
 }
@@ -62,7 +67,22 @@ impl KeyframeConfig {
                 ),
             ));
         }
+        if !(self.max_rotation_deg.is_finite() && self.max_rotation_deg > 0.0) {
+            return Err((
+                "max_rotation_deg",
+                format!("must be positive and finite, got {}", self.max_rotation_deg),
+            ));
+        }
         Ok(())
+    }
+}
+
+impl KeyframeConfig {
+    /// Whether the keyframe stays after a match that agreed: `rel` is the pose relative to
+    /// it, `shared_fraction` how much of the scene the two still share.
+    pub fn keeps(&self, rel: &Se2, shared_fraction: f64) -> bool {
+        shared_fraction >= self.min_shared_fraction
+            && rel.yaw.abs() <= self.max_rotation_deg.to_radians()
     }
 }
 
@@ -112,6 +132,28 @@ pub fn fuse_measurement(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_keyframe_is_kept_while_enough_is_shared_and_the_turn_from_it_is_small() {
+        let cfg = KeyframeConfig {
+            min_shared_fraction: 0.5,
+            max_rotation_deg: 4.0,
+            ..KeyframeConfig::default()
+        };
+        let turned = |deg: f64| Se2::new(1.0, 0.0, deg.to_radians());
+        assert!(cfg.keeps(&turned(3.9), 0.5));
+        assert!(cfg.keeps(&turned(-3.9), 0.9));
+        assert!(!cfg.keeps(&turned(4.1), 0.9));
+        assert!(!cfg.keeps(&turned(-4.1), 0.9));
+        assert!(!cfg.keeps(&turned(0.0), 0.49));
+        assert!(!cfg.keeps(&turned(f64::NAN), 0.9));
+        assert!(KeyframeConfig {
+            max_rotation_deg: 0.0,
+            ..cfg.clone()
+        }
+        .validate()
+        .is_err());
+    }
 
     #[test]
     fn equal_covariances_meet_halfway_and_halve_the_variance() {

@@ -691,13 +691,15 @@ fn keyframes_cut_the_drift_of_a_turning_flight() {
     let mut cfg = GridOdometryConfig::default();
     // Doppler is not simulated here (the blobs' keypoints carry none): the grid alone.
     cfg.doppler.enabled = false;
-    cfg.keyframe.enabled = true;
+    assert!(cfg.keyframe.enabled, "on by default");
+    let limited = fly(cfg.clone());
+    cfg.keyframe.max_rotation_deg = 180.0;
     let with = fly(cfg.clone());
     cfg.keyframe.enabled = false;
     let without = fly(cfg);
     println!(
-        "keyframes {}: RMS {:.4} m {:.3}°; frame to frame: RMS {:.4} m {:.3}°",
-        with.2, with.0, with.1, without.0, without.1
+        "keyframes {}: RMS {:.4} m {:.3}°; {} within 4° of turn: RMS {:.4} m {:.3}°; frame to frame: RMS {:.4} m {:.3}°",
+        with.2, with.0, with.1, limited.2, limited.0, limited.1, without.0, without.1
     );
     assert!(with.2 >= 2, "keyframes are replaced as the scene moves on");
     // Measured: 0.037 m, 0.63° with keyframes against 0.173 m, 3.38° without.
@@ -705,6 +707,12 @@ fn keyframes_cut_the_drift_of_a_turning_flight() {
         with.0 < 0.5 * without.0 && with.1 < 0.5 * without.1,
         "{with:?} {without:?}"
     );
+    // Turning 1.2° a frame, the default replaces the keyframe every fourth frame or so
+    // (72° in all): less gained in this steady turn (measured 2.26°), still better than frame
+    // to frame. The limit is for real maps, where the overlap left after a wide turn lies at
+    // the edge of the field of view.
+    assert!(limited.2 >= 14, "{limited:?}");
+    assert!(limited.1 < without.1, "{limited:?} {without:?}");
 }
 
 /// Mean estimated / true yaw over arcs (forward 0.13 m while turning 4–7°, either way) of
