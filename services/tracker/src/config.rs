@@ -2,6 +2,7 @@
 //! wheelchair preset, derivation of the measurement noise from a radar configuration, and
 //! validation that names the offending field.
 
+use crate::turn::TurnSearchConfig;
 use egoradar_types::RadarConfig;
 use serde::{Deserialize, Serialize};
 
@@ -130,6 +131,9 @@ pub struct TrackerConfig {
     /// explicitly, a static point's velocity state is minus the platform's translation velocity
     /// in `base_link`, which stays constant through the turn.
     pub ego_rotation: bool,
+    /// When no ego-motion is given (the tracker process runs before the matcher), estimate
+    /// each frame's turn from the tracks themselves ([`crate::turn`]) and rotate by it.
+    pub turn_search: TurnSearchConfig,
     pub doppler: DopplerConfig,
 }
 
@@ -161,6 +165,7 @@ impl Default for TrackerConfig {
             sensor_x_m: 0.0,
             sensor_y_m: 0.0,
             ego_rotation: true,
+            turn_search: TurnSearchConfig::default(),
             doppler: DopplerConfig::default(),
         }
     }
@@ -266,6 +271,7 @@ impl TrackerConfig {
                 reason: "must be finite and not negative (0 disables wrapping)".into(),
             });
         }
+        self.turn_search.validate()?;
         if !(1..=32).contains(&self.confirm_window) {
             return Err(TrackerConfigError {
                 field: "confirm_window",

@@ -2,6 +2,7 @@
 //! per-detection polar-to-Cartesian measurement noise, chi-square gating, nearest-neighbour
 //! (seed 000) or global-nearest-neighbour association, M-of-N confirmation, deletion after
 //! misses, and ghost suppression by Doppler consistency with a static world and by power.
+//! Tracks are rotated by the platform's turn, given or estimated from the tracks.
 //!
 //! ```
 //! use egoradar_tracker::{Tracker, TrackerConfig, EgoMotion};
@@ -23,6 +24,7 @@ pub mod doppler;
 pub mod kalman;
 pub mod noise;
 pub mod tracker;
+pub mod turn;
 
 pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
 pub use doppler::{estimate_sensor_velocity, DopplerVelocity};
@@ -31,3 +33,4 @@ pub use tracker::{
     doppler_residual, in_field_of_view, measurement_covariance, EgoMotion, FrameStats, Tracker,
     TrackerError,
 };
+pub use turn::{estimate_turn, TurnSearchConfig};

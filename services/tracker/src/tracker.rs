@@ -8,6 +8,7 @@ use crate::config::{Association, TrackerConfig, TrackerConfigError};
 use crate::doppler::estimate_sensor_velocity;
 use crate::kalman::{self, Cv, RangeRate};
 use crate::noise::detection_noise;
+use crate::turn::{estimate_turn, TurnScratch};
 use egoradar_types::msg::{Detection, Track, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use nalgebra::{Matrix2, Vector2};
 
@@ -65,6 +66,8 @@ pub struct FrameStats {
     pub reset: bool,
     /// No ego-velocity was given; the Doppler estimate of this frame stood in.
     pub ego_from_doppler: bool,
+    /// No turn was given; it was estimated from the tracks ([`Tracker::last_turn_rad`]).
+    pub turn_estimated: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -103,6 +106,10 @@ pub struct Tracker {
     meas: Vec<Meas>,
     pairs: Vec<Gated>,
     gated_detection: Vec<bool>,
+    turn_tracks: Vec<Vector2<f64>>,
+    turn_detections: Vec<Vector2<f64>>,
+    turn_scratch: TurnScratch,
+    last_turn_rad: f64,
 }
 
 impl Tracker {
@@ -117,7 +124,47 @@ impl Tracker {
             meas: Vec::new(),
             pairs: Vec::new(),
             gated_detection: Vec::new(),
+            turn_tracks: Vec::new(),
+            turn_detections: Vec::new(),
+            turn_scratch: TurnScratch::default(),
+            last_turn_rad: 0.0,
         })
+    }
+
+    /// Estimate the frame's turn from the predicted tracks and the screened detections, rotate
+    /// the tracks by it and put its rate into the ego-motion (when there is one, from the
+    /// Doppler). Only tracks seen in the previous frame vote: a coasting one's prediction
+    /// has drifted.
+    fn search_turn(&mut self, dt: f64, ego: &mut Option<EgoMotion>, stats: &mut FrameStats) {
+        self.turn_tracks.clear();
+        self.turn_tracks.extend(
+            self.tracks
+                .iter()
+                .filter(|t| t.misses == 0 && t.hits >= 2)
+                .map(|t| t.kf.position().0),
+        );
+        self.turn_detections.clear();
+        self.turn_detections.extend(self.meas.iter().map(|m| m.z));
+        let cfg = &self.cfg.turn_search;
+        let max_turn = (cfg.max_yaw_rate_dps.to_radians() * dt).min(std::f64::consts::FRAC_PI_2);
+        let Some((phi, _)) = estimate_turn(
+            cfg,
+            &self.turn_tracks,
+            &self.turn_detections,
+            max_turn,
+            &mut self.turn_scratch,
+        ) else {
+            return;
+        };
+        for t in &mut self.tracks {
+            t.kf.rotate_position(phi);
+        }
+        // Static points turned by φ: the platform by −φ.
+        self.last_turn_rad = -phi;
+        stats.turn_estimated = true;
+        if let Some(e) = ego.as_mut() {
+            e.yaw_rate_rps = -phi / dt;
+        }
     }
 
     pub fn config(&self) -> &TrackerConfig {
@@ -127,6 +174,12 @@ impl Tracker {
     /// Statistics of the last update.
     pub fn last_stats(&self) -> FrameStats {
         self.stats
+    }
+
+    /// The platform's yaw change the last update applied to the tracks (given or estimated;
+    /// counter-clockwise positive), rad.
+    pub fn last_turn_rad(&self) -> f64 {
+        self.last_turn_rad
     }
 
     /// Drop every track (ids keep counting, so a consumer never sees an id reused).
@@ -167,6 +220,8 @@ impl Tracker {
             ..FrameStats::default()
         };
         let mut ego = ego.filter(EgoMotion::is_finite);
+        let search_turn = ego.is_none() && self.cfg.ego_rotation && self.cfg.turn_search.enabled;
+        self.last_turn_rad = 0.0;
         // Extra uncertainty of the ego velocity, (vx, vy) covariance, when it is estimated.
         let mut ego_cov = None;
         if ego.is_none() && self.cfg.doppler.enabled && self.cfg.doppler.estimate_ego_when_unknown {
@@ -212,6 +267,7 @@ impl Tracker {
                     t.kf.rotate_position(turn);
                 }
             }
+            self.last_turn_rad = -turn;
         }
 
         // Screening.
@@ -244,6 +300,10 @@ impl Tracker {
                     f64::NEG_INFINITY
                 },
             });
+        }
+
+        if search_turn && dt > 0.0 {
+            self.search_turn(dt, &mut ego, &mut stats);
         }
 
         // Gating: a cheap bound first (d² ≥ |ν|² / trace S), then the exact test.

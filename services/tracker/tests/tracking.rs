@@ -329,9 +329,11 @@ fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
 }
 
 /// A drone turning at 20 °/s while flying 1 m/s past six posts: the posts sweep across the
-/// field of view on arcs. (Returns the fewest posts confirmed from frame 8 on and the
-/// largest error of a confirmed track against its post.)
-fn turning_run(ego_rotation: bool) -> (usize, f64) {
+/// field of view on arcs. The tracker is given the ego-motion, or (`given_ego` false) finds
+/// the speed from the Doppler and the turn from the tracks (`turn_search`). (Returns the
+/// fewest posts confirmed from frame 8 on and the largest error of a confirmed track against
+/// its post.)
+fn turning_run(ego_rotation: bool, given_ego: bool, turn_search: bool) -> (usize, f64) {
     let posts = [
         [4.0, 1.0],
         [5.0, -1.5],
@@ -340,12 +342,13 @@ fn turning_run(ego_rotation: bool) -> (usize, f64) {
         [7.0, 2.0],
         [4.5, 2.5],
     ];
-    let mut tr = Tracker::new(TrackerConfig {
+    let mut cfg = TrackerConfig {
         ego_rotation,
         snr_scaling: false,
         ..TrackerConfig::default()
-    })
-    .unwrap();
+    };
+    cfg.turn_search.enabled = turn_search;
+    let mut tr = Tracker::new(cfg).unwrap();
     let ego = EgoMotion {
         vx_mps: 1.0,
         vy_mps: 0.0,
@@ -368,7 +371,15 @@ fn turning_run(ego_rotation: bool) -> (usize, f64) {
             })
             .filter(|d| d.azimuth_rad.abs() < 1.0)
             .collect();
-        let out = confirmed(tr.update(k * DT_NS, &dets, Some(ego)).unwrap());
+        let out = confirmed(
+            tr.update(k * DT_NS, &dets, given_ego.then_some(ego))
+                .unwrap(),
+        );
+        if !given_ego && turn_search && k >= 3 {
+            // 2° a frame, found from the tracks.
+            let turn = tr.last_turn_rad().to_degrees();
+            assert!((turn - 2.0).abs() < 0.05, "frame {k}: turn {turn}°");
+        }
         if k >= 8 {
             fewest = fewest.min(out.len());
             for tk in &out {
@@ -385,8 +396,8 @@ fn turning_run(ego_rotation: bool) -> (usize, f64) {
 
 #[test]
 fn tracks_follow_static_points_through_a_turn_when_rotated_by_the_ego_motion() {
-    let (kept, err) = turning_run(true);
-    let (kept_cv, err_cv) = turning_run(false);
+    let (kept, err) = turning_run(true, true, false);
+    let (kept_cv, err_cv) = turning_run(false, true, false);
     eprintln!(
         "rotated: {kept} posts, worst {err:.3} m; plain CV: {kept_cv} posts, worst {err_cv:.3} m"
     );
@@ -396,4 +407,16 @@ fn tracks_follow_static_points_through_a_turn_when_rotated_by_the_ego_motion() {
         err < err_cv,
         "rotation made no difference: {err} vs {err_cv}"
     );
+}
+
+#[test]
+fn without_ego_motion_the_tracker_finds_the_turn_itself() {
+    let (kept, err) = turning_run(true, false, true);
+    let (kept_blind, err_blind) = turning_run(true, false, false);
+    eprintln!(
+        "turn estimated: {kept} posts, worst {err:.3} m; no turn: {kept_blind} posts, worst {err_blind:.3} m"
+    );
+    assert!(kept >= 3, "only {kept} posts kept through the turn");
+    assert!(err < 0.05, "worst track error {err} m");
+    assert!(err < 0.5 * err_blind, "{err} vs {err_blind}");
 }
