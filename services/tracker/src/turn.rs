@@ -105,13 +105,14 @@ pub fn estimate_turn(
     votes.clear();
     for (ti, p) in predicted.iter().enumerate() {
         let rp = p.norm();
-        if !(rp >= cfg.min_range_m) {
+        // NaN positions fail these tests and do not vote.
+        if rp.is_nan() || rp < cfg.min_range_m {
             continue;
         }
         let bp = p.y.atan2(p.x);
         for d in detections {
             let rd = d.norm();
-            if !((rd - rp).abs() <= cfg.range_tolerance_m) {
+            if rd.is_nan() || (rd - rp).abs() > cfg.range_tolerance_m {
                 continue;
             }
             let phi = wrap(d.y.atan2(d.x) - bp);
