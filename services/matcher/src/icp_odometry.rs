@@ -3,8 +3,8 @@
 //! integrates it. The part of the matcher process that is not IPC.
 
 use crate::icp::{
-    icp_weighted, icp_with_pairs_weighted, IcpConfig, IcpConfigError, IcpResult, IcpStatus, Point,
-    PointCovariances,
+    icp_weighted, icp_with_pairs_weighted, kabsch, IcpConfig, IcpConfigError, IcpResult, IcpStatus,
+    Point, PointCovariances,
 };
 use crate::keyframe::{fuse_measurement, KeyframeConfig};
 use crate::odometry::{
@@ -127,6 +127,19 @@ fn shared_ids(from: &Frame, to: &Frame) -> Vec<(usize, usize)> {
         .collect()
 }
 
+/// The rigid transform of the points of the tracks `from` and `to` share (by id), fitted in
+/// closed form: what the tracker's association says, independent of any prediction.
+fn kabsch_of_shared_tracks(from: &Frame, to: &Frame) -> Option<Se2> {
+    if from.ids.is_empty() || to.ids.is_empty() {
+        return None;
+    }
+    let (src, dst): (Vec<Point>, Vec<Point>) = shared_ids(from, to)
+        .into_iter()
+        .map(|(i, j)| (from.points[i], to.points[j]))
+        .unzip();
+    kabsch(&src, &dst, None)
+}
+
 /// The ICP matcher's state between frames.
 #[derive(Debug, Clone)]
 pub struct IcpOdometry {
@@ -242,7 +255,24 @@ impl IcpOdometry {
         } else {
             Se2::IDENTITY
         };
-        let (result, used_track_ids) = self.match_frames(&prev, &frame, initial);
+        let (mut result, mut used_track_ids) = self.match_frames(&prev, &frame, initial);
+        if !result.is_valid() {
+            // A match started a turn away from the truth fails: the prediction carries on the
+            // last step's turn when a turn has just ended, and has none when one begins (on
+            // the simulated drone the fallback then repeated the wrong turn for ten frames).
+            // Try again from the closed-form fit of the shared tracks, then without a turn.
+            let retries = [
+                kabsch_of_shared_tracks(&prev, &frame),
+                (initial.yaw != 0.0).then(|| Se2::new(initial.x, initial.y, 0.0)),
+            ];
+            for start in retries.into_iter().flatten() {
+                let (retry, ids) = self.match_frames(&prev, &frame, start);
+                if retry.is_valid() {
+                    (result, used_track_ids) = (retry, ids);
+                    break;
+                }
+            }
+        }
         if result.status != IcpStatus::Ok {
             tracing::debug!(status = ?result.status, points = frame.points.len(), "ICP step invalid, constant-velocity fallback");
         }
@@ -392,6 +422,46 @@ mod tests {
                 ]
             })
             .collect()
+    }
+
+    #[test]
+    fn a_turn_that_ends_or_begins_is_matched_without_the_predictions_turn() {
+        // Points 6–16 m ahead; the platform turns 6° a frame for five frames, then flies
+        // straight, then turns again: at each change the constant-velocity prediction is a
+        // whole turn step off, which puts the far points beyond the correspondence distance.
+        let scene: Vec<Point> = (0..14)
+            .map(|i| [6.0 + 0.75 * i as f64, if i % 2 == 0 { 2.0 } else { -2.5 }])
+            .collect();
+        let ids: Vec<u32> = (0..14).collect();
+        let mut m = IcpOdometry::new(MatcherConfig::default()).unwrap();
+        let turn = |k: u32| {
+            if (3..8).contains(&k) || k >= 12 {
+                6f64.to_radians()
+            } else {
+                0.0
+            }
+        };
+        let mut pose = Se2::IDENTITY;
+        for k in 0..16u32 {
+            if k > 0 {
+                pose = pose.compose(&Se2::new(0.1, 0.0, turn(k)));
+            }
+            let inv = pose.inverse();
+            let pts: Vec<Point> = scene.iter().map(|p| inv.transform_point(*p)).collect();
+            let out = m
+                .process_points(k as u64 * 100_000_000, &pts, Some(&ids))
+                .unwrap();
+            if let Some(out) = out {
+                assert!(out.icp.is_valid(), "frame {k}: {:?}", out.icp.status);
+                let p = out.odometry.pose;
+                assert!(
+                    (p.yaw - pose.yaw).abs().to_degrees() < 0.01,
+                    "frame {k}: yaw {}° against {}°",
+                    p.yaw.to_degrees(),
+                    pose.yaw.to_degrees()
+                );
+            }
+        }
     }
 
     #[test]
