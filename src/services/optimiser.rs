@@ -6,9 +6,8 @@
 //! writes the odometry before loop closure.
 
 use anyhow::{Context, Result};
-use egoradar_matcher::icp::{icp, IcpConfig};
-use egoradar_matcher::odometry::platform_step_from_point_transform;
 use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
+use egoradar_optimiser::verify::{verify, Verification, Verified};
 use egoradar_optimiser::{
     LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
 };
@@ -19,75 +18,6 @@ use egoradar_types::Se2;
 use serde::Deserialize;
 use std::collections::HashMap;
 use std::time::Duration;
-
-/// How a loop candidate is verified.
-///
-/// A descriptor match only says two frames look alike. In aisles of shelving the views
-/// repeat: the same aisle flown the other way, or the neighbouring aisle, look like a revisit
-/// and ICP between the two keypoint sets happily reports a small offset for them. What tells
-/// them apart is the estimate itself: dead reckoning plus the loops closed so far put the two
-/// frames 180° or an aisle pitch apart, far beyond what the odometry can have drifted. So ICP
-/// starts from the estimated relative pose, and the match is accepted only when it agrees
-/// with the estimate within the drift the odometry can have accumulated.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Verification {
-    pub icp: IcpConfig,
-    /// Fewest matched keypoints for a loop edge.
-    pub min_points: u32,
-    /// Largest RMS keypoint distance after matching, m.
-    pub max_residual_m: f64,
-    /// A revisit is a nearby place: a verified offset larger than this is rejected, m.
-    pub max_offset_m: f64,
-    /// Start ICP from the two frames' relative pose in the current estimate (odometry and
-    /// the loops closed so far) instead of the identity.
-    pub initial_from_estimate: bool,
-    /// A candidate whose estimated heading change exceeds this is not matched: the radar's
-    /// field of view (±60° of useful gain on the IWR1443) cannot overlap much beyond it, deg.
-    pub max_estimated_heading_change_deg: f64,
-    /// Largest disagreement of the verified pose with the estimated one, in yaw (deg) and in
-    /// translation (m): the odometry's drift between the two frames. The default allows ~3σ
-    /// of the grid search's yaw random walk over a few hundred frames (0.25°/frame) and a
-    /// translation drift below half the pitch at which shelving aisles repeat (3.5 m).
-    pub max_yaw_disagreement_deg: f64,
-    pub max_translation_disagreement_m: f64,
-    /// Loop edge covariance: the ICP covariance times this factor (ICP's covariance assumes
-    /// independent, correctly paired points; CFAR keypoints are neither) ...
-    pub covariance_scale: f64,
-    /// ... floored at these standard deviations, m and deg.
-    pub min_sigma_m: f64,
-    pub min_sigma_deg: f64,
-}
-
-impl Default for Verification {
-    fn default() -> Self {
-        Self {
-            icp: IcpConfig {
-                max_correspondence_distance_m: 0.6,
-                ..IcpConfig::default()
-            },
-            min_points: 12,
-            max_residual_m: 0.25,
-            max_offset_m: 2.0,
-            initial_from_estimate: true,
-            max_estimated_heading_change_deg: 60.0,
-            max_yaw_disagreement_deg: 15.0,
-            max_translation_disagreement_m: 1.5,
-            covariance_scale: 10.0,
-            min_sigma_m: 0.05,
-            min_sigma_deg: 0.5,
-        }
-    }
-}
-
-/// A verified loop: the newer frame's pose in the older frame's `base_link`, its covariance,
-/// the ICP residual and the points used.
-struct Verified {
-    delta: Se2,
-    covariance: [f64; 9],
-    residual_m: f64,
-    points: u32,
-}
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -102,78 +32,6 @@ pub fn parse(section: toml::Table) -> Result<OptimiserSection> {
     LoopDetector::new(s.loops)?;
     s.verification.icp.validate()?;
     Ok(s)
-}
-
-/// Match the keypoints of the older frame against the newer one, starting from `estimate`
-/// (the newer frame's pose in the older frame's `base_link` as the graph has it now); the
-/// verified pose and its covariance, or why not.
-fn verify(
-    older: &[[f64; 2]],
-    newer: &[[f64; 2]],
-    estimate: Se2,
-    v: &Verification,
-) -> Result<Verified, String> {
-    if estimate.yaw.abs() > v.max_estimated_heading_change_deg.to_radians() {
-        return Err(format!(
-            "estimated heading change {:.0}°",
-            estimate.yaw.to_degrees()
-        ));
-    }
-    let initial = if v.initial_from_estimate {
-        // ICP estimates the point transform, the inverse of the platform step.
-        estimate.inverse()
-    } else {
-        Se2::IDENTITY
-    };
-    let r = icp(older, newer, initial, &v.icp);
-    if !r.is_valid() {
-        return Err(format!("{:?}", r.status));
-    }
-    if r.points_used < v.min_points || r.residual_rms_m > v.max_residual_m {
-        return Err(format!(
-            "{} points, residual {:.3} m",
-            r.points_used, r.residual_rms_m
-        ));
-    }
-    let (step, cov) = platform_step_from_point_transform(&r.transform, &r.covariance);
-    if step.x.hypot(step.y) > v.max_offset_m {
-        return Err(format!("offset {:.2} m", step.x.hypot(step.y)));
-    }
-    let off = estimate.inverse().compose(&step);
-    if off.yaw.abs() > v.max_yaw_disagreement_deg.to_radians()
-        || off.x.hypot(off.y) > v.max_translation_disagreement_m
-    {
-        return Err(format!(
-            "disagrees with the estimate by ({:.2} m, {:.1}°)",
-            off.x.hypot(off.y),
-            off.yaw.to_degrees()
-        ));
-    }
-    let mut c = [0.0; 9];
-    for i in 0..3 {
-        for j in 0..3 {
-            c[3 * i + j] = cov[(i, j)] * v.covariance_scale;
-        }
-    }
-    let floor = [
-        v.min_sigma_m.powi(2),
-        v.min_sigma_m.powi(2),
-        v.min_sigma_deg.to_radians().powi(2),
-    ];
-    for (i, f) in floor.iter().enumerate() {
-        if !(c[4 * i].is_finite() && c[4 * i] >= *f) {
-            c[4 * i] = *f;
-        }
-    }
-    if !c.iter().all(|x| x.is_finite()) {
-        c = [floor[0], 0.0, 0.0, 0.0, floor[1], 0.0, 0.0, 0.0, floor[2]];
-    }
-    Ok(Verified {
-        delta: step,
-        covariance: c,
-        residual_m: r.residual_rms_m,
-        points: r.points_used,
-    })
 }
 
 pub fn run(settings: OptimiserSection) -> Result<()> {

@@ -7,6 +7,7 @@
 //! - [`loops`]: incremental loop detection from descriptors (seed 001 §2.4).
 //! - [`optimiser`]: [`Optimiser`], the state the optimiser process drives.
 //! - [`synth`]: synthetic Manhattan-world graphs for tests and benchmarks.
+//! - [`verify`]: loop candidates verified by matching the two frames' keypoints.
 
 pub mod g2o;
 pub mod graph;
@@ -14,6 +15,7 @@ pub mod loops;
 pub mod optimiser;
 pub mod solver;
 pub mod synth;
+pub mod verify;
 
 use std::path::PathBuf;
 
