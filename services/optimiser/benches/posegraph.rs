@@ -36,42 +36,63 @@ fn bench_posegraph() {
         s.odometry_edges,
         s.loop_edges
     );
-    for (name, algorithm, kernel, threads) in [
+    // (name, algorithm, kernel, threads, quantile the DCS annealing starts from)
+    for (name, algorithm, kernel, threads, quantile) in [
         (
-            "LM + DCS, 1 thread ",
+            "LM + DCS, 1 thread (default)",
             Algorithm::LevenbergMarquardt,
             RobustKernel::Dcs,
             1,
+            0.5,
         ),
         (
-            "LM + DCS, 2 threads",
+            "LM + DCS, 2 threads         ",
             Algorithm::LevenbergMarquardt,
             RobustKernel::Dcs,
             2,
+            0.5,
         ),
         (
-            "LM, no kernel      ",
+            "LM + DCS, from 75 % quantile",
+            Algorithm::LevenbergMarquardt,
+            RobustKernel::Dcs,
+            1,
+            0.75,
+        ),
+        (
+            "LM, no kernel               ",
             Algorithm::LevenbergMarquardt,
             RobustKernel::None,
             1,
+            0.5,
         ),
         (
-            "GN + DCS, 1 thread ",
+            "GN + DCS, 1 thread          ",
             Algorithm::GaussNewton,
             RobustKernel::Dcs,
             1,
+            0.5,
         ),
         (
-            "GN, no kernel      ",
+            "GN + DCS, from 75 % quantile",
+            Algorithm::GaussNewton,
+            RobustKernel::Dcs,
+            1,
+            0.75,
+        ),
+        (
+            "GN, no kernel               ",
             Algorithm::GaussNewton,
             RobustKernel::None,
             1,
+            0.5,
         ),
     ] {
         let opts = SolverOptions {
             algorithm,
             kernel,
             threads,
+            kernel_annealing_quantile: quantile,
             ..SolverOptions::default()
         };
         let mut times = Vec::new();

@@ -109,9 +109,12 @@ pub struct SolverOptions {
     /// outlier and closes them only slowly, if at all; a false loop is still a minority that
     /// stands out once the true loops have pulled the graph together.
     pub kernel_annealing: bool,
-    /// In (0, 1]. Above a half, so that the start is wide even when half the edges are
-    /// odometry that agrees with itself: with the median, a graph with as many loop edges as
-    /// odometry edges starts at Φ and DCS takes 19 iterations instead of 11 (the benchmark).
+    /// In (0, 1]; the median by default. On the benchmark graph (as many loop edges as
+    /// odometry edges, so the median edge is an agreeing odometry edge and DCS starts at Φ)
+    /// 0.75 lets Gauss–Newton converge in 12 iterations instead of 14, to the same minimum,
+    /// but Levenberg–Marquardt's damped first step leaves the graph apart when the width
+    /// drops to the median, and it settles with true loops switched off (position RMSE
+    /// 10 m against 0.11 m). So the default stays at the median.
     pub kernel_annealing_quantile: f64,
 }
 
@@ -130,7 +133,7 @@ impl Default for SolverOptions {
             lm_tau: 1e-5,
             threads: 1,
             kernel_annealing: true,
-            kernel_annealing_quantile: 0.75,
+            kernel_annealing_quantile: 0.5,
         }
     }
 }

@@ -283,8 +283,8 @@ fn bad_options_are_refused() {
 #[test]
 fn annealing_from_the_median_or_the_upper_quantile_reaches_the_same_minimum() {
     // Half the edges are loops far from agreeing with the drifted odometry. (On the
-    // benchmark's 10,000-pose graph the median edge is an inlier, annealing from it starts at
-    // Φ and DCS takes 19 iterations; from the 75 % quantile, 11.)
+    // benchmark's 10,000-pose graph only Gauss–Newton does: Levenberg–Marquardt from the
+    // 75 % quantile lands with true loops switched off; see `kernel_annealing_quantile`.)
     let s = manhattan(&ManhattanConfig {
         poses: 1500,
         loop_edges: 1500,
