@@ -30,7 +30,7 @@ pub struct OptimiserSection {
 pub fn parse(section: toml::Table) -> Result<OptimiserSection> {
     let s: OptimiserSection = section.try_into().context("optimiser configuration")?;
     LoopDetector::new(s.loops)?;
-    s.verification.icp.validate()?;
+    s.verification.validate().map_err(anyhow::Error::msg)?;
     Ok(s)
 }
 

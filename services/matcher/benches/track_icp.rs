@@ -77,7 +77,15 @@ struct Timing {
     mean_points: f64,
 }
 
-fn run(frames: &[Vec<Detection>], poses: &[Se2], search: NeighbourSearch) -> Timing {
+/// `feed_ego`: give the tracker the matcher's last twist, as a caller with odometry can; the
+/// pipeline's tracker process runs before the matcher and gets none, so it estimates the turn
+/// from its tracks (`turn_search`).
+fn run(
+    frames: &[Vec<Detection>],
+    poses: &[Se2],
+    search: NeighbourSearch,
+    feed_ego: bool,
+) -> Timing {
     // The measurement noise the tracker assumes matches the simulated detections' (too
     // large a sigma over-smooths and lags through turns).
     let mut tracker = Tracker::new(TrackerConfig {
@@ -102,7 +110,7 @@ fn run(frames: &[Vec<Detection>], poses: &[Se2], search: NeighbourSearch) -> Tim
     let mut points = 0u64;
     for (k, dets) in frames.iter().enumerate() {
         let stamp = k as u64 * 100_000_000;
-        let ego = matcher.twist().map(|tw| EgoMotion {
+        let ego = matcher.twist().filter(|_| feed_ego).map(|tw| EgoMotion {
             vx_mps: tw.vx_mps,
             vy_mps: tw.vy_mps,
             yaw_rate_rps: tw.yaw_rate_rps,
@@ -155,12 +163,15 @@ fn main() {
     let (frames, poses) = make_frames();
     let n_det: usize = frames.iter().map(Vec::len).sum::<usize>() / frames.len();
     let travelled = v_travelled(&poses);
+    println!("as in the pipeline, the tracker gets no ego-motion and estimates the turn itself");
     println!(
         "track_icp: {FRAMES} frames (+{WARMUP} warm-up), {n_det} detections/frame, 6 km/h, {travelled:.0} m travelled; budget 500 us"
     );
-    let kd = run(&frames, &poses, NeighbourSearch::KdTree);
-    let bf = run(&frames, &poses, NeighbourSearch::BruteForce);
+    let kd = run(&frames, &poses, NeighbourSearch::KdTree, false);
+    let fed = run(&frames, &poses, NeighbourSearch::KdTree, true);
+    let bf = run(&frames, &poses, NeighbourSearch::BruteForce, false);
     report("tracker + ICP (k-d)", &kd);
+    report("  ego-motion given", &fed);
     report("tracker + ICP (brute)", &bf);
     println!(
         "ratio brute/k-d: total p50 {:.2}x, p99 {:.2}x; ICP alone p50 {:.2}x",

@@ -1640,8 +1640,8 @@ fn grid_keyframe<'de, D: serde::Deserializer<'de>>(d: D) -> Result<KeyframeConfi
 }
 
 /// The grid search's keyframe defaults: the scene a radar map shows changes faster than
-/// the set of tracked pillars, so keyframes are replaced sooner than ICP's, and after at
-/// most 4° of turn. Matched across a wider turn, the keyframe's overlap lies at the edge of
+/// the set of tracked pillars, so keyframes are replaced sooner than ICP's, and once the
+/// pose has turned 4° from them. Matched across a wider turn, the keyframe's overlap lies at the edge of
 /// the field of view and the turns came out short (×0.989 on warehouse flight 2, against
 /// ×0.995 frame to frame), which cost more than the keyframes saved on the straights; with
 /// the limit they keep both (README, "Where the yaw error comes from";

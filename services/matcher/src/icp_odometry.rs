@@ -250,11 +250,12 @@ impl IcpOdometry {
         }
         let dt = (frame.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
         // Static points move by the inverse of the platform step.
-        let initial = if self.cfg.constant_velocity_prior {
-            self.odo.predict_step(dt).inverse()
+        let predicted = if self.cfg.constant_velocity_prior {
+            self.odo.predict_step(dt)
         } else {
             Se2::IDENTITY
         };
+        let initial = predicted.inverse();
         let (mut result, mut used_track_ids) = self.match_frames(&prev, &frame, initial);
         if !result.is_valid() {
             // A match started a turn away from the truth fails: the prediction carries on the
@@ -263,7 +264,7 @@ impl IcpOdometry {
             // Try again from the closed-form fit of the shared tracks, then without a turn.
             let retries = [
                 kabsch_of_shared_tracks(&prev, &frame),
-                (initial.yaw != 0.0).then(|| Se2::new(initial.x, initial.y, 0.0)),
+                (predicted.yaw != 0.0).then(|| Se2::new(predicted.x, predicted.y, 0.0).inverse()),
             ];
             for start in retries.into_iter().flatten() {
                 let (retry, ids) = self.match_frames(&prev, &frame, start);

@@ -28,7 +28,8 @@ pub struct KeyframeConfig {
     /// The keyframe match must agree with the prediction within this many sigmas (of their
     /// combined covariance), else the frame-to-frame step is used and the keyframe replaced.
     pub max_disagreement_sigma: f64,
-    /// A new keyframe once the pose has turned more than this from it, degrees. The wider
+    /// A new keyframe once a match finds the pose turned more than this from it, degrees
+    /// (that match is still used, so the last one spans up to this plus one step). The wider
     /// the rotation, the more of the keyframe's overlap lies near the edge of the field of
     /// view, where azimuths are least precise.
     pub max_rotation_deg: f64,

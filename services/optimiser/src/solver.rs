@@ -620,10 +620,10 @@ pub fn optimise(
     // The annealed width, in the kernel's own units (Φ for DCS, δ for Cauchy).
     let mut width = opts.kernel_width;
     if opts.kernel_annealing && matches!(opts.kernel, RobustKernel::Dcs | RobustKernel::Cauchy) {
-        let start = quantile_chi2(graph, &poses, opts.kernel_annealing_quantile);
+        let start_chi2 = quantile_chi2(graph, &poses, opts.kernel_annealing_quantile);
         width = match opts.kernel {
-            RobustKernel::Dcs => width.max(start),
-            _ => width.max(start.sqrt()),
+            RobustKernel::Dcs => width.max(start_chi2),
+            _ => width.max(start_chi2.sqrt()),
         };
     }
     let mut cost = costs(graph, &poses, opts, width).1;

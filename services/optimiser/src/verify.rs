@@ -76,6 +76,30 @@ impl Default for Verification {
     }
 }
 
+impl Verification {
+    /// The offending field and why.
+    pub fn validate(&self) -> Result<(), String> {
+        let checks = [
+            ("max_sigma_m", self.max_sigma_m, self.min_sigma_m),
+            ("max_sigma_deg", self.max_sigma_deg, self.min_sigma_deg),
+        ];
+        for (field, max, min) in checks {
+            if !(max.is_finite() && max > 0.0) {
+                return Err(format!(
+                    "verification.{field} must be positive and finite, got {max}"
+                ));
+            }
+            if !(min.is_finite() && min >= 0.0 && min <= max) {
+                return Err(format!(
+                    "verification.{field} ({max}) must be at least its floor min_{} ({min})",
+                    &field[4..]
+                ));
+            }
+        }
+        self.icp.validate().map_err(|e| e.to_string())
+    }
+}
+
 /// A verified loop: the newer frame's pose in the older frame's `base_link`, its covariance,
 /// the ICP residual and the points used.
 #[derive(Debug, Clone, PartialEq)]
@@ -150,11 +174,15 @@ pub fn verify(
     if !c.iter().all(|x| x.is_finite()) {
         c = [floor[0], 0.0, 0.0, 0.0, floor[1], 0.0, 0.0, 0.0, floor[2]];
     }
-    let sigma = [c[0].sqrt(), c[4].sqrt(), c[8].sqrt().to_degrees()];
-    if sigma[0].max(sigma[1]) > v.max_sigma_m || sigma[2] > v.max_sigma_deg {
+    // The translation's worst direction: the larger eigenvalue of its 2x2 block.
+    let (a, b, d) = (c[0], c[1], c[4]);
+    let worst_m = (0.5 * (a + d) + (0.25 * (a - d).powi(2) + b * b).sqrt()).sqrt();
+    let yaw_deg = c[8].sqrt().to_degrees();
+    if worst_m > v.max_sigma_m || yaw_deg > v.max_sigma_deg {
         return Err(format!(
-            "imprecise: σ ({:.2} m, {:.2} m, {:.2}°)",
-            sigma[0], sigma[1], sigma[2]
+            "imprecise: σ {worst_m:.2} m at worst, {yaw_deg:.2}° (x {:.2} m, y {:.2} m)",
+            a.sqrt(),
+            d.sqrt()
         ));
     }
     Ok(Verified {
@@ -197,6 +225,28 @@ mod tests {
                 ]
             })
             .collect()
+    }
+
+    #[test]
+    fn settings_that_make_no_sense_are_refused() {
+        assert!(Verification::default().validate().is_ok());
+        for v in [
+            Verification {
+                max_sigma_m: f64::NAN,
+                ..Verification::default()
+            },
+            Verification {
+                max_sigma_deg: 0.0,
+                ..Verification::default()
+            },
+            Verification {
+                min_sigma_m: 0.5,
+                max_sigma_m: 0.3,
+                ..Verification::default()
+            },
+        ] {
+            assert!(v.validate().is_err(), "{v:?}");
+        }
     }
 
     #[test]

@@ -131,11 +131,10 @@ impl Tracker {
         })
     }
 
-    /// Estimate the frame's turn from the predicted tracks and the screened detections, rotate
-    /// the tracks by it and put its rate into the ego-motion (when there is one, from the
-    /// Doppler). Only tracks seen in the previous frame vote: a coasting one's prediction
-    /// has drifted.
-    fn search_turn(&mut self, dt: f64, ego: &mut Option<EgoMotion>, stats: &mut FrameStats) {
+    /// Estimate the frame's turn from the predicted tracks and the screened detections and
+    /// rotate the tracks by it. Only tracks seen in the previous frame vote: a coasting one's
+    /// prediction has drifted.
+    fn search_turn(&mut self, dt: f64, stats: &mut FrameStats) {
         self.turn_tracks.clear();
         self.turn_tracks.extend(
             self.tracks
@@ -159,12 +158,11 @@ impl Tracker {
         for t in &mut self.tracks {
             t.kf.rotate_position(phi);
         }
-        // Static points turned by φ: the platform by −φ.
+        // Static points turned by φ: the platform by −φ. The yaw rate is not put into the
+        // Doppler ego-velocity: that is the sensor's velocity, which already holds the turn's
+        // lever-arm part, so the range-rate update would count it twice.
         self.last_turn_rad = -phi;
         stats.turn_estimated = true;
-        if let Some(e) = ego.as_mut() {
-            e.yaw_rate_rps = -phi / dt;
-        }
     }
 
     pub fn config(&self) -> &TrackerConfig {
@@ -303,7 +301,7 @@ impl Tracker {
         }
 
         if search_turn && dt > 0.0 {
-            self.search_turn(dt, &mut ego, &mut stats);
+            self.search_turn(dt, &mut stats);
         }
 
         // Gating: a cheap bound first (d² ≥ |ν|² / trace S), then the exact test.

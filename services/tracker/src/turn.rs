@@ -31,7 +31,8 @@ pub struct TurnSearchConfig {
     pub range_tolerance_m: f64,
     /// Half-width of one pair's vote: about a detection's azimuth noise, degrees.
     pub vote_width_deg: f64,
-    /// Pairs nearer the origin than this do not vote (their bearing is too noisy), m.
+    /// Tracks and detections nearer the origin than this do not vote (their bearing is too
+    /// noisy), m.
     pub min_range_m: f64,
     /// At least this many tracks must support the peak, else no turn is estimated.
     pub min_tracks: u32,
@@ -65,6 +66,13 @@ impl TurnSearchConfig {
         positive("turn_search.max_yaw_rate_dps", self.max_yaw_rate_dps)?;
         positive("turn_search.range_tolerance_m", self.range_tolerance_m)?;
         positive("turn_search.vote_width_deg", self.vote_width_deg)?;
+        // The scan steps a quarter of the width over the searched turn.
+        if self.vote_width_deg < 0.01 {
+            return Err(TrackerConfigError {
+                field: "turn_search.vote_width_deg",
+                reason: format!("must be at least 0.01°, got {}", self.vote_width_deg),
+            });
+        }
         if !(self.min_range_m.is_finite() && self.min_range_m >= 0.0) {
             return Err(TrackerConfigError {
                 field: "turn_search.min_range_m",
@@ -86,6 +94,8 @@ impl TurnSearchConfig {
 pub struct TurnScratch {
     /// (track, bearing change) of every candidate pair, grouped by track.
     votes: Vec<(u32, f64)>,
+    /// Each track's range of `votes`.
+    groups: Vec<(usize, usize)>,
 }
 
 /// The estimated turn of the static world: the rotation φ (rad, counter-clockwise, at most
@@ -99,20 +109,23 @@ pub fn estimate_turn(
     max_turn_rad: f64,
     scratch: &mut TurnScratch,
 ) -> Option<(f64, u32)> {
+    if !(max_turn_rad.is_finite() && max_turn_rad > 0.0) {
+        return None;
+    }
     let width = cfg.vote_width_deg.to_radians();
     let reach = max_turn_rad + width;
-    let votes = &mut scratch.votes;
+    let usable = |p: &Vector2<f64>| {
+        let r = p.norm();
+        (r.is_finite() && r >= cfg.min_range_m).then_some(r)
+    };
+    let TurnScratch { votes, groups } = scratch;
     votes.clear();
     for (ti, p) in predicted.iter().enumerate() {
-        let rp = p.norm();
-        // NaN positions fail these tests and do not vote.
-        if rp.is_nan() || rp < cfg.min_range_m {
-            continue;
-        }
+        let Some(rp) = usable(p) else { continue };
         let bp = p.y.atan2(p.x);
         for d in detections {
-            let rd = d.norm();
-            if rd.is_nan() || (rd - rp).abs() > cfg.range_tolerance_m {
+            let Some(rd) = usable(d) else { continue };
+            if (rd - rp).abs() > cfg.range_tolerance_m {
                 continue;
             }
             let phi = wrap(d.y.atan2(d.x) - bp);
@@ -124,6 +137,13 @@ pub fn estimate_turn(
     if votes.is_empty() {
         return None;
     }
+    // The votes are grouped by track (pushed track by track above).
+    groups.clear();
+    let mut first = 0;
+    for chunk in votes.chunk_by(|a, b| a.0 == b.0) {
+        groups.push((first, first + chunk.len()));
+        first += chunk.len();
+    }
     // Scan the bearing change in steps of a quarter of the vote width; each track adds its
     // best-placed vote (Epanechnikov kernel) to each step.
     let step = width / 4.0;
@@ -132,15 +152,14 @@ pub fn estimate_turn(
     for k in 0..n_steps {
         let phi = -max_turn_rad + k as f64 * step;
         let (mut score, mut support) = (0.0, 0u32);
-        let mut i = 0;
-        while i < votes.len() {
-            let track = votes[i].0;
-            let mut kernel = 0.0f64;
-            while i < votes.len() && votes[i].0 == track {
-                let u = (votes[i].1 - phi) / width;
-                kernel = kernel.max(1.0 - u * u);
-                i += 1;
-            }
+        for &(a, b) in groups.iter() {
+            let kernel = votes[a..b]
+                .iter()
+                .map(|v| {
+                    let u = (v.1 - phi) / width;
+                    1.0 - u * u
+                })
+                .fold(0.0f64, f64::max);
             if kernel > 0.0 {
                 score += kernel;
                 support += 1;
@@ -157,19 +176,12 @@ pub fn estimate_turn(
     }
     // Refine: each supporting track's vote nearest the peak, averaged.
     let (mut sum, mut n) = (0.0, 0u32);
-    let mut i = 0;
-    while i < votes.len() {
-        let track = votes[i].0;
-        let mut nearest: Option<f64> = None;
-        while i < votes.len() && votes[i].0 == track {
-            let phi = votes[i].1;
-            if (phi - peak).abs() < width
-                && nearest.is_none_or(|q| (phi - peak).abs() < (q - peak).abs())
-            {
-                nearest = Some(phi);
-            }
-            i += 1;
-        }
+    for &(a, b) in groups.iter() {
+        let nearest = votes[a..b]
+            .iter()
+            .map(|v| v.1)
+            .filter(|phi| (phi - peak).abs() < width)
+            .min_by(|x, y| (x - peak).abs().total_cmp(&(y - peak).abs()));
         if let Some(phi) = nearest {
             sum += phi;
             n += 1;
@@ -272,9 +284,15 @@ mod tests {
             estimate_turn(&cfg, &tracks, &dets, 5f64.to_radians(), &mut s)
                 .is_none_or(|(phi, n)| phi.to_degrees().abs() <= 5.0 && n < 20)
         );
-        // Non-finite input does not vote.
+        // Non-finite input does not vote, and no turn is searched without room for one.
         let nan = [Vector2::new(f64::NAN, 1.0); 5];
         assert!(estimate_turn(&cfg, &nan, &dets, 0.2, &mut s).is_none());
+        let inf = [Vector2::new(f64::INFINITY, 1.0); 5];
+        assert!(estimate_turn(&cfg, &inf, &inf, 0.2, &mut s).is_none());
+        let (tracks, dets) = scene(20, 0.0, 0.0, 7);
+        for max in [0.0, -0.1, f64::NAN] {
+            assert!(estimate_turn(&cfg, &tracks, &dets, max, &mut s).is_none());
+        }
     }
 
     #[test]
@@ -290,6 +308,13 @@ mod tests {
             (
                 TurnSearchConfig {
                     vote_width_deg: f64::NAN,
+                    ..TurnSearchConfig::default()
+                },
+                "turn_search.vote_width_deg",
+            ),
+            (
+                TurnSearchConfig {
+                    vote_width_deg: 1e-9,
                     ..TurnSearchConfig::default()
                 },
                 "turn_search.vote_width_deg",
