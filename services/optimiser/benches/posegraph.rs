@@ -39,7 +39,7 @@ fn bench_posegraph() {
     // (name, algorithm, kernel, threads, quantile the DCS annealing starts from)
     for (name, algorithm, kernel, threads, quantile) in [
         (
-            "LM + DCS, 1 thread (default)",
+            "LM + DCS (CLI default)      ",
             Algorithm::LevenbergMarquardt,
             RobustKernel::Dcs,
             1,
@@ -67,7 +67,7 @@ fn bench_posegraph() {
             0.5,
         ),
         (
-            "GN + DCS, 1 thread          ",
+            "GN + DCS (optimiser default)",
             Algorithm::GaussNewton,
             RobustKernel::Dcs,
             1,

@@ -109,6 +109,10 @@ pub struct SolverOptions {
     /// outlier and closes them only slowly, if at all; a false loop is still a minority that
     /// stands out once the true loops have pulled the graph together.
     pub kernel_annealing: bool,
+    /// Gauss–Newton hands over to Levenberg–Marquardt (for the rest of the solve) when the
+    /// Hessian is not positive definite or no step along its direction lowers the cost,
+    /// instead of failing or stopping.
+    pub fallback_to_lm: bool,
     /// In (0, 1]; the median by default. On the benchmark graph (as many loop edges as
     /// odometry edges, so the median edge is an agreeing odometry edge and DCS starts at Φ)
     /// 0.75 lets Gauss–Newton converge in 12 iterations instead of 14, to the same minimum,
@@ -134,6 +138,7 @@ impl Default for SolverOptions {
             threads: 1,
             kernel_annealing: true,
             kernel_annealing_quantile: 0.5,
+            fallback_to_lm: true,
         }
     }
 }
@@ -629,22 +634,32 @@ pub fn optimise(
     let mut cost = costs(graph, &poses, opts, width).1;
     let mut lambda = 0.0;
     let mut nu = 2.0;
+    let mut algorithm = opts.algorithm;
 
     while report.iterations < opts.max_iterations {
         linearise(graph, &st, &poses, opts, width, &mut h, &mut b);
         report.iterations += 1;
         let mut accepted = None;
-        match opts.algorithm {
+        match algorithm {
             Algorithm::GaussNewton => {
                 for (d, g) in dx.iter_mut().zip(&b) {
                     *d = -g;
                 }
                 report.factorisations += 1;
                 if !chol.solve(&st, &h, &mut dx) {
-                    return Err(OptimiserError::Solver(
-                        "Gauss–Newton: the Hessian is not positive definite (degenerate information?); try Levenberg–Marquardt"
-                            .into(),
+                    if !opts.fallback_to_lm {
+                        return Err(OptimiserError::Solver(
+                            "Gauss–Newton: the Hessian is not positive definite (degenerate information?); try Levenberg–Marquardt"
+                                .into(),
+                        ));
+                    }
+                    report.warnings.push(format!(
+                        "Gauss–Newton: the Hessian is not positive definite at iteration {}; Levenberg–Marquardt from here",
+                        report.iterations
                     ));
+                    algorithm = Algorithm::LevenbergMarquardt;
+                    report.iterations -= 1;
+                    continue;
                 }
                 // Backtrack along the GN direction when the full step raises the cost (a
                 // redescending kernel far from the solution): costs only, no refactorisation.
@@ -660,15 +675,23 @@ pub fn optimise(
                     }
                 }
                 if accepted.is_none() && width <= opts.kernel_width {
-                    report.warnings.push(
-                        "Gauss–Newton found no step that lowers the cost; Levenberg–Marquardt may get further"
-                            .into(),
-                    );
-                    break;
+                    if !opts.fallback_to_lm {
+                        report.warnings.push(
+                            "Gauss–Newton found no step that lowers the cost; Levenberg–Marquardt may get further"
+                                .into(),
+                        );
+                        break;
+                    }
+                    report.warnings.push(format!(
+                        "Gauss–Newton found no step that lowers the cost at iteration {}; Levenberg–Marquardt from here",
+                        report.iterations
+                    ));
+                    algorithm = Algorithm::LevenbergMarquardt;
+                    continue;
                 }
             }
             Algorithm::LevenbergMarquardt => {
-                if report.iterations == 1 {
+                if lambda == 0.0 {
                     let max_diag = (0..n).map(|c| h[st.diag_index(c)]).fold(0.0f64, f64::max);
                     lambda = opts.lm_tau * max_diag.max(1e-12);
                 }

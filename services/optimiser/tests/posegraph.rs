@@ -320,7 +320,7 @@ fn annealing_from_the_median_or_the_upper_quantile_reaches_the_same_minimum() {
 }
 
 #[test]
-fn gauss_newton_reports_degenerate_information_instead_of_panicking() {
+fn degenerate_information_stops_gauss_newton_alone_and_lm_copes() {
     let mut g = PoseGraph::new();
     g.add_vertex(0, Se2::IDENTITY).unwrap();
     g.add_vertex(1, Se2::new(1.0, 0.2, 0.1)).unwrap();
@@ -328,14 +328,28 @@ fn gauss_newton_reports_degenerate_information_instead_of_panicking() {
     // No information on the angle: θ₁ is unconstrained.
     let info = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]];
     g.add_edge(0, 1, Se2::new(1.0, 0.0, 0.0), info).unwrap();
-    assert!(optimise(&mut g, &opts(Algorithm::GaussNewton, RobustKernel::None)).is_err());
-    // LM's damping copes.
-    let r = optimise(
-        &mut g,
-        &opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
-    )
-    .unwrap();
-    assert!(r.final_chi2 < 1e-6, "{r:?}");
+    let gn_alone = SolverOptions {
+        fallback_to_lm: false,
+        ..opts(Algorithm::GaussNewton, RobustKernel::None)
+    };
+    assert!(optimise(&mut g.clone(), &gn_alone).is_err());
+    // LM's damping copes, on its own or taking over from Gauss–Newton.
+    for o in [
+        opts(Algorithm::LevenbergMarquardt, RobustKernel::None),
+        opts(Algorithm::GaussNewton, RobustKernel::None),
+    ] {
+        let mut g = g.clone();
+        let r = optimise(&mut g, &o).unwrap();
+        assert!(r.final_chi2 < 1e-6, "{r:?}");
+        if o.algorithm == Algorithm::GaussNewton {
+            assert!(
+                r.warnings
+                    .iter()
+                    .any(|w| w.contains("Levenberg–Marquardt from here")),
+                "{r:?}"
+            );
+        }
+    }
 }
 
 #[test]
