@@ -80,10 +80,20 @@ impl Verification {
     /// The offending field and why.
     pub fn validate(&self) -> Result<(), String> {
         let checks = [
-            ("max_sigma_m", self.max_sigma_m, self.min_sigma_m),
-            ("max_sigma_deg", self.max_sigma_deg, self.min_sigma_deg),
+            (
+                "max_sigma_m",
+                self.max_sigma_m,
+                "min_sigma_m",
+                self.min_sigma_m,
+            ),
+            (
+                "max_sigma_deg",
+                self.max_sigma_deg,
+                "min_sigma_deg",
+                self.min_sigma_deg,
+            ),
         ];
-        for (field, max, min) in checks {
+        for (field, max, min_field, min) in checks {
             if !(max.is_finite() && max > 0.0) {
                 return Err(format!(
                     "verification.{field} must be positive and finite, got {max}"
@@ -91,8 +101,7 @@ impl Verification {
             }
             if !(min.is_finite() && min >= 0.0 && min <= max) {
                 return Err(format!(
-                    "verification.{field} ({max}) must be at least its floor min_{} ({min})",
-                    &field[4..]
+                    "verification.{field} ({max}) must be at least its floor {min_field} ({min})"
                 ));
             }
         }

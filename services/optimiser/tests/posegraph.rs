@@ -1,7 +1,7 @@
 //! Pose-graph solver tests: analytic cases, solver agreement, robustness, invariance.
 
 use egoradar_optimiser::graph::{IDENTITY3, SEED001_INFORMATION};
-use egoradar_optimiser::synth::{manhattan, ManhattanConfig};
+use egoradar_optimiser::synth::{manhattan, ManhattanConfig, Synthetic};
 use egoradar_optimiser::{optimise, Algorithm, PoseGraph, RobustKernel, SolverOptions};
 use egoradar_types::frames::{wrap_angle, Se2};
 
@@ -280,18 +280,23 @@ fn bad_options_are_refused() {
     }
 }
 
-#[test]
-fn annealing_from_the_median_or_the_upper_quantile_reaches_the_same_minimum() {
-    // Half the edges are loops far from agreeing with the drifted odometry. (On the
-    // benchmark's 10,000-pose graph only Gauss–Newton does: Levenberg–Marquardt from the
-    // 75 % quantile lands with true loops switched off; see `kernel_annealing_quantile`.)
-    let s = manhattan(&ManhattanConfig {
+/// A drifted 1,500-pose Manhattan world with as many loop edges as odometry edges.
+fn half_loops_manhattan() -> Synthetic {
+    manhattan(&ManhattanConfig {
         poses: 1500,
         loop_edges: 1500,
         size: 16,
         seed: 13,
         ..ManhattanConfig::default()
-    });
+    })
+}
+
+#[test]
+fn annealing_from_the_median_or_the_upper_quantile_reaches_the_same_minimum() {
+    // Half the edges are loops far from agreeing with the drifted odometry. (On the
+    // benchmark's 10,000-pose graph only Gauss–Newton does: Levenberg–Marquardt from the
+    // 75 % quantile lands with true loops switched off; see `kernel_annealing_quantile`.)
+    let s = half_loops_manhattan();
     let solve = |q: f64| {
         let mut g = s.graph.clone();
         let r = optimise(
@@ -354,13 +359,7 @@ fn degenerate_information_stops_gauss_newton_alone_and_lm_copes() {
 
 #[test]
 fn both_solvers_close_a_drifted_manhattan_world_with_dcs() {
-    let s = manhattan(&ManhattanConfig {
-        poses: 1500,
-        loop_edges: 1500,
-        size: 16,
-        seed: 13,
-        ..ManhattanConfig::default()
-    });
+    let s = half_loops_manhattan();
     let before = max_error(&s.graph.poses(), &s.truth);
     for algorithm in [Algorithm::GaussNewton, Algorithm::LevenbergMarquardt] {
         let mut g = s.graph.clone();

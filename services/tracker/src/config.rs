@@ -179,6 +179,18 @@ pub struct TrackerConfigError {
     pub reason: String,
 }
 
+/// `v` must be positive and finite; the error names `field`.
+pub(crate) fn positive_finite(field: &'static str, v: f64) -> Result<(), TrackerConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(TrackerConfigError {
+            field,
+            reason: format!("must be positive and finite, got {v}"),
+        })
+    }
+}
+
 /// A quantisation-like spread: a value uniform over one resolution cell has σ = cell/√12.
 const SIGMA_PER_RESOLUTION: f64 = 0.288_675_134_594_812_9;
 /// Floors on the SNR-scaled sigmas, as fractions of the resolution cell (see the fields).
@@ -208,16 +220,7 @@ impl TrackerConfig {
 
     /// Refuse values that would make the filter meaningless, naming the field.
     pub fn validate(&self) -> Result<(), TrackerConfigError> {
-        let pos = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(TrackerConfigError {
-                    field,
-                    reason: format!("must be positive and finite, got {v}"),
-                })
-            }
-        };
+        let pos = positive_finite;
         pos("gate_chi2", self.gate_chi2)?;
         if self.gate_chi2 > 1e4 {
             // The assignment solver works in scaled integers; keep its sums far from overflow.

@@ -16,7 +16,7 @@
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
-use crate::config::TrackerConfigError;
+use crate::config::{positive_finite, TrackerConfigError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -53,16 +53,7 @@ impl Default for TurnSearchConfig {
 
 impl TurnSearchConfig {
     pub fn validate(&self) -> Result<(), TrackerConfigError> {
-        let positive = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(TrackerConfigError {
-                    field,
-                    reason: format!("must be positive and finite, got {v}"),
-                })
-            }
-        };
+        let positive = positive_finite;
         positive("turn_search.max_yaw_rate_dps", self.max_yaw_rate_dps)?;
         positive("turn_search.range_tolerance_m", self.range_tolerance_m)?;
         positive("turn_search.vote_width_deg", self.vote_width_deg)?;
