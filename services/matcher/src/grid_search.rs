@@ -26,10 +26,8 @@
 //! reference it is tested against). The result is converted to the platform step through
 //! the mount.
 
-use crate::keyframe::{fuse_measurement, KeyframeConfig};
-use crate::odometry::{
-    compose_with_covariance, Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist,
-};
+use crate::keyframe::{KeyframeChain, KeyframeConfig, KeyframeMeasurement};
+use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{
     Detection, RangeAzimuthHeader, AZIMUTH_GRID_UNIFORM_ANGLE, AZIMUTH_GRID_UNIFORM_SINE,
@@ -1852,19 +1850,14 @@ pub struct GridOdometry {
     /// Doppler velocity of the previous frame (radar frame), when it had one.
     prev_velocity: Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)>,
     doppler_fused: u64,
-    keyframe: Option<GridKeyframe>,
-    keyframes: u64,
+    keyframes: KeyframeChain<GridKeyframe>,
 }
 
-/// A scan later frames are matched against, and the current frame's pose relative to it.
+/// A scan later frames are matched against, and its keypoints.
 #[derive(Debug, Clone)]
 struct GridKeyframe {
     scan: Scan,
     keypoints: Vec<Detection>,
-    rel: Se2,
-    rel_cov: Matrix3<f64>,
-    /// Frames matched against it so far.
-    age: u32,
 }
 
 impl GridOdometry {
@@ -1895,8 +1888,7 @@ impl GridOdometry {
             prev_keypoints: Vec::new(),
             prev_velocity: None,
             doppler_fused: 0,
-            keyframe: None,
-            keyframes: 0,
+            keyframes: KeyframeChain::default(),
         })
     }
 
@@ -1915,7 +1907,7 @@ impl GridOdometry {
     }
     /// Keyframes taken so far.
     pub fn keyframes(&self) -> u64 {
-        self.keyframes
+        self.keyframes.taken()
     }
 
     /// One frame: its range-azimuth map and keypoints. `None` for the first frame.
@@ -1976,7 +1968,7 @@ impl GridOdometry {
         }
         let mut estimate = grid.step_estimate();
         if !grid.is_valid() {
-            self.keyframe = None;
+            self.keyframes.reset();
         } else if self.cfg.keyframe.enabled {
             estimate.step = self.keyframe_step(&curr, keypoints, grid.step, &grid.covariance);
         }
@@ -2000,64 +1992,29 @@ impl GridOdometry {
         step: Se2,
         cov: &Matrix3<f64>,
     ) -> Se2 {
-        let kcfg = &self.cfg.keyframe;
-        let mut chosen = step;
-        let mut keep = false;
-        if let Some(kf) = self.keyframe.as_mut().filter(|kf| kf.age < kcfg.max_frames) {
-            let (predicted, predicted_cov) =
-                compose_with_covariance(kf.rel, &kf.rel_cov, step, cov);
-            let (mut rel, mut rel_cov) = (predicted, predicted_cov);
-            if kf.age == 0 {
-                // The keyframe is the previous frame: its match is the step just measured.
-                keep = true;
-            } else {
-                let m = self
-                    .matcher
-                    .refine_scans(&kf.scan, &kf.keypoints, curr, predicted);
-                if m.is_valid() {
-                    if let Some(fused) = fuse_measurement(
-                        predicted,
-                        &predicted_cov,
-                        m.step,
-                        &m.covariance,
-                        kcfg.max_disagreement_sigma,
-                    ) {
-                        (rel, rel_cov) = fused;
-                        keep = kcfg
-                            .keeps(&rel, m.samples_overlapping as f64 / m.samples.max(1) as f64);
-                    }
-                }
+        let matcher = &mut self.matcher;
+        let measure = |kf: &GridKeyframe, predicted: Se2| {
+            let m = matcher.refine_scans(&kf.scan, &kf.keypoints, curr, predicted);
+            m.is_valid().then(|| KeyframeMeasurement {
+                rel: m.step,
+                cov: m.covariance,
+                shared_fraction: m.samples_overlapping as f64 / m.samples.max(1) as f64,
+            })
+        };
+        let load = |old: Option<GridKeyframe>| match old {
+            Some(mut kf) => {
+                kf.scan.clone_from(curr);
+                kf.keypoints.clear();
+                kf.keypoints.extend_from_slice(keypoints);
+                kf
             }
-            chosen = kf.rel.between(&rel);
-            if keep {
-                kf.rel = rel;
-                kf.rel_cov = rel_cov;
-                kf.age += 1;
-            }
-        }
-        if !keep {
-            match self.keyframe.as_mut() {
-                Some(kf) => {
-                    kf.scan.clone_from(curr);
-                    kf.keypoints.clear();
-                    kf.keypoints.extend_from_slice(keypoints);
-                    kf.rel = Se2::IDENTITY;
-                    kf.rel_cov = Matrix3::zeros();
-                    kf.age = 0;
-                }
-                None => {
-                    self.keyframe = Some(GridKeyframe {
-                        scan: curr.clone(),
-                        keypoints: keypoints.to_vec(),
-                        rel: Se2::IDENTITY,
-                        rel_cov: Matrix3::zeros(),
-                        age: 0,
-                    })
-                }
-            }
-            self.keyframes += 1;
-        }
-        chosen
+            None => GridKeyframe {
+                scan: curr.clone(),
+                keypoints: keypoints.to_vec(),
+            },
+        };
+        self.keyframes
+            .step(&self.cfg.keyframe, step, cov, measure, load)
     }
 }
 

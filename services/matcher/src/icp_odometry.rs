@@ -6,10 +6,10 @@ use crate::icp::{
     icp_weighted, icp_with_pairs_weighted, kabsch, IcpConfig, IcpConfigError, IcpResult, IcpStatus,
     Point, PointCovariances,
 };
-use crate::keyframe::{fuse_measurement, KeyframeConfig};
+use crate::keyframe::{KeyframeChain, KeyframeConfig, KeyframeMeasurement};
 use crate::odometry::{
-    compose_with_covariance, platform_step_from_point_transform, Odometry, OdometryConfig,
-    OdometryOutput, StepEstimate, Twist,
+    platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
+    Twist,
 };
 use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use egoradar_types::Se2;
@@ -100,18 +100,6 @@ pub struct MatchOutput {
     pub used_track_ids: bool,
 }
 
-/// A frame to match later frames against. Poses are kept relative to it: the platform's
-/// pose in `odom` is the integrator's, which composes the chosen steps.
-#[derive(Debug, Clone, Default)]
-struct Keyframe {
-    frame: Frame,
-    /// The current frame's pose relative to the keyframe's, and its covariance.
-    rel: Se2,
-    rel_cov: Matrix3<f64>,
-    /// Frames matched against it so far.
-    age: u32,
-}
-
 /// (index in `from`, index in `to`) of the track ids both frames hold.
 fn shared_ids(from: &Frame, to: &Frame) -> Vec<(usize, usize)> {
     let index: HashMap<u32, usize> = from
@@ -147,8 +135,9 @@ pub struct IcpOdometry {
     prev: Option<Frame>,
     odo: Odometry,
     scratch: Frame,
-    keyframe: Option<Keyframe>,
-    keyframes: u64,
+    /// Poses are kept relative to the keyframe; the platform's pose in `odom` is the
+    /// integrator's, which composes the chosen steps.
+    keyframes: KeyframeChain<Frame>,
 }
 
 impl IcpOdometry {
@@ -166,8 +155,7 @@ impl IcpOdometry {
             prev: None,
             odo,
             scratch: Frame::default(),
-            keyframe: None,
-            keyframes: 0,
+            keyframes: KeyframeChain::default(),
         })
     }
 
@@ -256,7 +244,7 @@ impl IcpOdometry {
             Se2::IDENTITY
         };
         let initial = predicted.inverse();
-        let (mut result, mut used_track_ids) = self.match_frames(&prev, &frame, initial);
+        let (mut result, mut used_track_ids) = match_frames(&self.cfg, &prev, &frame, initial);
         if !result.is_valid() {
             // A match started a turn away from the truth fails: the prediction carries on the
             // last step's turn when a turn has just ended, and has none when one begins (on
@@ -267,7 +255,7 @@ impl IcpOdometry {
                 (predicted.yaw != 0.0).then(|| Se2::new(predicted.x, predicted.y, 0.0).inverse()),
             ];
             for start in retries.into_iter().flatten() {
-                let (retry, ids) = self.match_frames(&prev, &frame, start);
+                let (retry, ids) = match_frames(&self.cfg, &prev, &frame, start);
                 if retry.is_valid() {
                     (result, used_track_ids) = (retry, ids);
                     break;
@@ -280,7 +268,7 @@ impl IcpOdometry {
         let (mut step, cov) =
             platform_step_from_point_transform(&result.transform, &result.covariance);
         if !result.is_valid() {
-            self.keyframe = None;
+            self.keyframes.reset();
         } else if self.cfg.keyframe.enabled {
             step = self.keyframe_step(&frame, step, &cov);
         }
@@ -303,36 +291,6 @@ impl IcpOdometry {
         }))
     }
 
-    /// ICP from `from` to `to` (track-id pairs when configured and enough ids persist, else
-    /// nearest neighbours); whether track ids were used.
-    fn match_frames(&self, from: &Frame, to: &Frame, initial: Se2) -> (IcpResult, bool) {
-        // Unusable covariances (not positive definite) fall back to Euclidean ICP inside.
-        let weighted = self.cfg.weight_by_track_covariance
-            && !from.var.is_empty()
-            && from.var.len() == from.points.len()
-            && to.var.len() == to.points.len();
-        let variances = weighted.then_some(PointCovariances {
-            prev: &from.var,
-            curr: &to.var,
-        });
-        if self.cfg.correspondence == Correspondence::TrackIds && !from.ids.is_empty() {
-            let pairs = shared_ids(from, to);
-            if pairs.len() >= self.cfg.icp.min_points {
-                let result = icp_with_pairs_weighted(
-                    &from.points,
-                    &to.points,
-                    &pairs,
-                    variances,
-                    initial,
-                    &self.cfg.icp,
-                );
-                return (result, true);
-            }
-        }
-        let result = icp_weighted(&from.points, &to.points, variances, initial, &self.cfg.icp);
-        (result, false)
-    }
-
     /// The step to `frame`: the frame-to-frame `step` (covariance `cov`) fused with the
     /// match against the keyframe. The pose relative to the keyframe is a small Kalman
     /// filter: predicted by the frame-to-frame steps (precise from one frame to the next, but
@@ -344,60 +302,67 @@ impl IcpOdometry {
     /// keyframe when it is too old, shares too few tracks with `frame`, or its match failed
     /// or disagreed.
     fn keyframe_step(&mut self, frame: &Frame, step: Se2, cov: &Matrix3<f64>) -> Se2 {
-        let kcfg = &self.cfg.keyframe;
-        let mut chosen = step;
-        let mut keep = false;
-        if let Some(kf) = self.keyframe.as_ref().filter(|kf| kf.age < kcfg.max_frames) {
-            let (predicted, predicted_cov) =
-                compose_with_covariance(kf.rel, &kf.rel_cov, step, cov);
+        let cfg = &self.cfg;
+        let measure = |kf: &Frame, predicted: Se2| {
             // Static points move by the inverse of the keyframe-to-now platform motion.
-            let (result, _) = self.match_frames(&kf.frame, frame, predicted.inverse());
-            let mut rel = predicted;
-            let mut rel_cov = predicted_cov;
-            if result.is_valid() {
-                let (measured, measured_cov) =
+            let (result, _) = match_frames(cfg, kf, frame, predicted.inverse());
+            result.is_valid().then(|| {
+                let (rel, cov) =
                     platform_step_from_point_transform(&result.transform, &result.covariance);
-                if let Some((r, c)) = fuse_measurement(
-                    predicted,
-                    &predicted_cov,
-                    measured,
-                    &measured_cov,
-                    kcfg.max_disagreement_sigma,
-                ) {
-                    (rel, rel_cov) = (r, c);
-                    let shared = if frame.ids.is_empty() || kf.frame.ids.is_empty() {
-                        frame.points.len()
-                    } else {
-                        shared_ids(&kf.frame, frame).len()
-                    };
-                    keep = kcfg.keeps(&rel, shared as f64 / frame.points.len().max(1) as f64);
+                let shared = if frame.ids.is_empty() || kf.ids.is_empty() {
+                    frame.points.len()
+                } else {
+                    shared_ids(kf, frame).len()
+                };
+                KeyframeMeasurement {
+                    rel,
+                    cov,
+                    shared_fraction: shared as f64 / frame.points.len().max(1) as f64,
                 }
-            }
-            if rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() {
-                chosen = kf.rel.between(&rel);
-            }
-            if keep {
-                let kf = self.keyframe.as_mut().expect("checked above");
-                kf.rel = rel;
-                kf.rel_cov = rel_cov;
-                kf.age += 1;
-            }
-        }
-        if !keep {
-            let kf = self.keyframe.get_or_insert_with(Keyframe::default);
-            kf.frame.clone_from(frame);
-            kf.rel = Se2::IDENTITY;
-            kf.rel_cov = Matrix3::zeros();
-            kf.age = 0;
-            self.keyframes += 1;
-        }
-        chosen
+            })
+        };
+        let load = |old: Option<Frame>| {
+            let mut kf = old.unwrap_or_default();
+            kf.clone_from(frame);
+            kf
+        };
+        self.keyframes.step(&cfg.keyframe, step, cov, measure, load)
     }
 
     /// Keyframes taken so far.
     pub fn keyframes(&self) -> u64 {
-        self.keyframes
+        self.keyframes.taken()
     }
+}
+
+/// ICP from `from` to `to` (track-id pairs when configured and enough ids persist, else
+/// nearest neighbours); whether track ids were used.
+fn match_frames(cfg: &MatcherConfig, from: &Frame, to: &Frame, initial: Se2) -> (IcpResult, bool) {
+    // Unusable covariances (not positive definite) fall back to Euclidean ICP inside.
+    let weighted = cfg.weight_by_track_covariance
+        && !from.var.is_empty()
+        && from.var.len() == from.points.len()
+        && to.var.len() == to.points.len();
+    let variances = weighted.then_some(PointCovariances {
+        prev: &from.var,
+        curr: &to.var,
+    });
+    if cfg.correspondence == Correspondence::TrackIds && !from.ids.is_empty() {
+        let pairs = shared_ids(from, to);
+        if pairs.len() >= cfg.icp.min_points {
+            let result = icp_with_pairs_weighted(
+                &from.points,
+                &to.points,
+                &pairs,
+                variances,
+                initial,
+                &cfg.icp,
+            );
+            return (result, true);
+        }
+    }
+    let result = icp_weighted(&from.points, &to.points, variances, initial, &cfg.icp);
+    (result, false)
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 //! frame, but it does not accumulate); a keyframe match that disagrees with the prediction
 //! beyond a gate is not used and the keyframe is replaced.
 
+use crate::odometry::compose_with_covariance;
 use egoradar_types::Se2;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -130,6 +131,117 @@ pub fn fuse_measurement(
     .then_some((rel, p))
 }
 
+/// A keyframe's match of the current frame: the current pose relative to the keyframe, its
+/// covariance, and the fraction of the scene the two still share (see
+/// [`KeyframeConfig::min_shared_fraction`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeyframeMeasurement {
+    pub rel: Se2,
+    pub cov: Matrix3<f64>,
+    pub shared_fraction: f64,
+}
+
+/// A frame's data `S` (points, a scan) kept for later frames to be matched against, and the
+/// current frame's pose relative to it with its covariance.
+#[derive(Debug, Clone)]
+struct Keyframe<S> {
+    data: S,
+    rel: Se2,
+    rel_cov: Matrix3<f64>,
+    /// Frames matched against it so far.
+    age: u32,
+}
+
+/// The predict → match → fuse → keep-or-replace cycle both odometry drivers run against
+/// their keyframe; what a keyframe holds and how it is matched is theirs (`S` and the
+/// closures of [`KeyframeChain::step`]).
+#[derive(Debug, Clone)]
+pub struct KeyframeChain<S> {
+    current: Option<Keyframe<S>>,
+    taken: u64,
+}
+
+impl<S> Default for KeyframeChain<S> {
+    fn default() -> Self {
+        Self {
+            current: None,
+            taken: 0,
+        }
+    }
+}
+
+impl<S> KeyframeChain<S> {
+    /// Keyframes taken so far.
+    pub fn taken(&self) -> u64 {
+        self.taken
+    }
+
+    /// Drop the keyframe: after a failed frame-to-frame step nothing links it to the next
+    /// frame, which becomes the next keyframe.
+    pub fn reset(&mut self) {
+        self.current = None;
+    }
+
+    /// The step to the current frame: the frame-to-frame `step` (covariance `cov`), fused
+    /// with `measure(keyframe, predicted)`, the match of the current frame against the
+    /// keyframe started from the pose relative to it that the steps predict (`None`: the
+    /// match failed). Replaces the keyframe by the current frame (`load` refills the old
+    /// one's data in place, or makes it when there is none) when it is too old, too little
+    /// is shared, the pose has turned too far from it, or its match failed or disagreed.
+    ///
+    /// A keyframe one frame old is the previous frame, whose match is the step itself:
+    /// it is not matched again, which would count the same measurement twice.
+    pub fn step(
+        &mut self,
+        cfg: &KeyframeConfig,
+        step: Se2,
+        cov: &Matrix3<f64>,
+        measure: impl FnOnce(&S, Se2) -> Option<KeyframeMeasurement>,
+        load: impl FnOnce(Option<S>) -> S,
+    ) -> Se2 {
+        let mut chosen = step;
+        let mut keep = false;
+        if let Some(kf) = self.current.as_mut().filter(|kf| kf.age < cfg.max_frames) {
+            let (predicted, predicted_cov) =
+                compose_with_covariance(kf.rel, &kf.rel_cov, step, cov);
+            let (mut rel, mut rel_cov) = (predicted, predicted_cov);
+            if kf.age == 0 {
+                keep = true;
+            } else if let Some(m) = measure(&kf.data, predicted) {
+                if let Some(fused) = fuse_measurement(
+                    predicted,
+                    &predicted_cov,
+                    m.rel,
+                    &m.cov,
+                    cfg.max_disagreement_sigma,
+                ) {
+                    (rel, rel_cov) = fused;
+                    keep = cfg.keeps(&rel, m.shared_fraction);
+                }
+            }
+            if rel.x.is_finite() && rel.y.is_finite() && rel.yaw.is_finite() {
+                chosen = kf.rel.between(&rel);
+            }
+            if keep {
+                kf.rel = rel;
+                kf.rel_cov = rel_cov;
+                kf.age += 1;
+            }
+        }
+        if !keep {
+            let data = load(self.current.take().map(|kf| kf.data));
+            self.current = Some(Keyframe {
+                data,
+                rel: Se2::IDENTITY,
+                rel_cov: Matrix3::zeros(),
+                age: 0,
+            });
+            self.taken += 1;
+        }
+        chosen
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,6 +266,57 @@ mod tests {
         }
         .validate()
         .is_err());
+    }
+
+    /// The chain over a platform driving 0.1 m per frame with a perfect keyframe match:
+    /// which frames it measures, keeps and replaces.
+    #[test]
+    fn the_chain_measures_from_the_second_frame_on_and_replaces_an_old_or_failed_keyframe() {
+        let cfg = KeyframeConfig {
+            max_frames: 3,
+            ..KeyframeConfig::default()
+        };
+        let step = Se2::new(0.1, 0.0, 0.0);
+        let cov = Matrix3::identity() * 1e-4;
+        let mut chain = KeyframeChain::<u32>::default();
+        let mut measured = Vec::new();
+        let mut run = |chain: &mut KeyframeChain<u32>, frame: u32, ok: bool| {
+            chain.step(
+                &cfg,
+                step,
+                &cov,
+                |&kf, predicted| {
+                    measured.push((kf, frame));
+                    ok.then_some(KeyframeMeasurement {
+                        // The truth: 0.1 m per frame since the keyframe.
+                        rel: Se2::new(0.1 * (frame - kf) as f64, 0.0, 0.0),
+                        cov: Matrix3::identity() * 1e-6,
+                        shared_fraction: 1.0,
+                    })
+                    .filter(|_| (predicted.x - 0.1 * (frame - kf) as f64).abs() < 1e-9)
+                },
+                |_| frame,
+            )
+        };
+        // Frame 0 becomes the keyframe; frame 1 is its neighbour and is not measured again.
+        for frame in 0..2 {
+            assert_eq!(run(&mut chain, frame, true), step);
+        }
+        assert_eq!(chain.taken(), 1);
+        // Frames 2 and 3 are matched to frame 0; at age 3 the keyframe is replaced by frame 4.
+        for frame in 2..5 {
+            let chosen = run(&mut chain, frame, true);
+            assert!((chosen.x - 0.1).abs() < 1e-9 && chosen.y.abs() < 1e-9);
+        }
+        assert_eq!(chain.taken(), 2);
+        // Frame 5 is frame 4's neighbour; frame 6's match fails, so frame 6 is the keyframe.
+        run(&mut chain, 5, true);
+        assert_eq!(run(&mut chain, 6, false), step);
+        assert_eq!(chain.taken(), 3);
+        chain.reset();
+        run(&mut chain, 7, true);
+        assert_eq!(chain.taken(), 4);
+        assert_eq!(measured, vec![(0, 2), (0, 3), (4, 6)]);
     }
 
     #[test]
