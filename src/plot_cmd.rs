@@ -8,7 +8,7 @@ use egoradar_eval::recording_plot::{
     select_frame, AzimuthGrid, EstimateFrame, RadarPoint, RangeAzimuthFrame, RangeAzimuthMap, Scan,
 };
 use egoradar_eval::{plot_recording, RecordingData, RecordingPlotOptions, TextMode};
-use egoradar_recorder::{read_recording_with, ChannelSpec, RecordedMessage};
+use egoradar_recorder::{decode_message_body, read_recording_with, ChannelSpec, RecordedMessage};
 use egoradar_types::msg::{HasStream, FLAG_INVALID, FRAME_MAP, TRACK_CONFIRMED};
 use egoradar_types::topics::{
     parse_service_name, Detections, GroundTruth, Keypoints, Odometry, RangeAzimuth, Topic, Tracks,
@@ -101,53 +101,13 @@ struct RawDecoder {
 impl RawDecoder {
     fn decode<T: Topic>(&mut self, m: &RecordedMessage) -> Result<(T::Header, Vec<T::Element>)> {
         if !self.checked.contains(&m.topic) {
-            let rec = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
+            ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
+                .and_then(|rec| rec.check_readable_as::<T>())
                 .map_err(|e| anyhow!("{}: {e}", m.topic))?;
-            let ours = ChannelSpec::for_topic::<T>("any");
-            let layout = |s: &ChannelSpec| {
-                (
-                    s.header_type.clone(),
-                    s.header_size,
-                    s.element_type.clone(),
-                    s.element_size,
-                )
-            };
-            if layout(&rec) != layout(&ours) {
-                bail!(
-                    "{}: recorded as {}({} B)+{}({} B), this build reads {}({} B)+{}({} B)",
-                    m.topic,
-                    rec.header_type,
-                    rec.header_size,
-                    rec.element_type,
-                    rec.element_size,
-                    ours.header_type,
-                    ours.header_size,
-                    ours.element_type,
-                    ours.element_size
-                );
-            }
             self.checked.insert(m.topic.clone());
         }
-        let (h, e) = (size_of::<T::Header>(), size_of::<T::Element>().max(1));
-        let data = &m.data;
-        if data.len() < h || !(data.len() - h).is_multiple_of(e) {
-            bail!(
-                "{} message {}: {} bytes do not hold a {} header and whole elements",
-                m.topic,
-                m.sequence,
-                data.len(),
-                T::header_type_name()
-            );
-        }
-        // SAFETY: the channel's layout (type names with their version, sizes) was checked
-        // against this build's above; the message types are padding-free repr(C) structs of
-        // integers and floats (the recorder refuses others), so any bytes are a valid value,
-        // and read_unaligned copies each out of the unaligned buffer, within its bounds.
-        let header: T::Header = unsafe { std::ptr::read_unaligned(data.as_ptr().cast()) };
-        let elements = (0..(data.len() - h) / e)
-            .map(|k| unsafe { std::ptr::read_unaligned(data.as_ptr().add(h + k * e).cast()) })
-            .collect();
-        Ok((header, elements))
+        decode_message_body::<T>(&m.data)
+            .map_err(|e| anyhow!("{} message {}: {e}", m.topic, m.sequence))
     }
 }
 

@@ -99,32 +99,9 @@ struct MakePublisher<'a> {
 impl TopicVisitor for MakePublisher<'_> {
     type Output = Result<Box<dyn Replayed>>;
     fn visit<T: Topic>(self) -> Self::Output {
-        let ours = ChannelSpec::for_topic::<T>(self.sensor);
-        let r = self.recorded;
-        if (
-            r.header_type.as_str(),
-            r.header_size,
-            r.element_type.as_str(),
-            r.element_size,
-        ) != (
-            ours.header_type.as_str(),
-            ours.header_size,
-            ours.element_type.as_str(),
-            ours.element_size,
-        ) {
-            bail!(
-                "{}: recorded as {}({} B)+{}({} B), this build has {}({} B)+{}({} B)",
-                r.topic,
-                r.header_type,
-                r.header_size,
-                r.element_type,
-                r.element_size,
-                ours.header_type,
-                ours.header_size,
-                ours.element_type,
-                ours.element_size
-            );
-        }
+        self.recorded
+            .check_readable_as::<T>()
+            .map_err(anyhow::Error::msg)?;
         // Latched topics (the configuration) overflow safely whatever the pacing.
         let pacing = if T::DELIVERY == Delivery::Latched {
             Pacing::Live

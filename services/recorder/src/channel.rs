@@ -90,6 +90,35 @@ impl ChannelSpec {
         })
     }
 
+    /// Whether this (recorded) channel's messages read as this build's topic `T`: the same
+    /// type names, with their layout versions, and sizes. The error says what differs.
+    pub fn check_readable_as<T: Topic>(&self) -> Result<(), String> {
+        let ours = Self::for_topic::<T>("any");
+        let layout = |s: &Self| {
+            (
+                s.header_type.clone(),
+                s.header_size,
+                s.element_type.clone(),
+                s.element_size,
+            )
+        };
+        if layout(self) == layout(&ours) {
+            return Ok(());
+        }
+        Err(format!(
+            "{}: recorded as {}({} B)+{}({} B), this build has {}({} B)+{}({} B)",
+            self.topic,
+            self.header_type,
+            self.header_size,
+            self.element_type,
+            self.element_size,
+            ours.header_type,
+            ours.header_size,
+            ours.element_type,
+            ours.element_size
+        ))
+    }
+
     /// `<header type>+<element type>`, e.g. `egoradar.CubeHeader.v1+egoradar.ComplexI16.v1`.
     pub fn schema_name(&self) -> String {
         format!("{}+{}", self.header_type, self.element_type)
@@ -276,6 +305,21 @@ pub fn decode_message<T: Topic>(
     let h = values_from_bytes::<T::Header>(header, T::header_type_name())?;
     let e = values_from_bytes::<T::Element>(elements, T::element_type_name())?;
     Ok((h[0], e))
+}
+
+/// Decode one recorded raw message body (the header's bytes, then the elements') of topic
+/// `T`.
+pub fn decode_message_body<T: Topic>(body: &[u8]) -> Result<(T::Header, Vec<T::Element>), String> {
+    let h = size_of::<T::Header>();
+    if body.len() < h {
+        return Err(format!(
+            "{} bytes do not hold a {} header ({h} bytes)",
+            body.len(),
+            T::header_type_name()
+        ));
+    }
+    let (header, elements) = body.split_at(h);
+    decode_message::<T>(header, elements)
 }
 
 /// The exact bytes of a topic's header.
@@ -529,6 +573,27 @@ mod tests {
         assert_eq!(e2, e);
         assert!(decode_message::<topics::Detections>(&b[..31], &b[32..]).is_err());
         assert!(decode_message::<topics::Detections>(&b[..32], &b[32..40]).is_err());
+        // A whole recorded body, split at the header.
+        let (h3, e3) = decode_message_body::<topics::Detections>(&shifted[1..]).unwrap();
+        assert_eq!((h3, e3.as_slice()), (h, &e[..]));
+        assert!(decode_message_body::<topics::Detections>(&b[..20]).is_err());
+    }
+
+    #[test]
+    fn a_channel_reads_as_its_own_topic_and_no_other_layout() {
+        let recorded = ChannelSpec::for_topic::<topics::Detections>("radar0");
+        assert_eq!(recorded.check_readable_as::<topics::Detections>(), Ok(()));
+        let err = recorded.check_readable_as::<topics::Tracks>().unwrap_err();
+        assert!(
+            err.contains("recorded as egoradar.DetectionsHeader"),
+            "{err}"
+        );
+        let mut older = recorded.clone();
+        older.element_type = older.element_type.replace(".v", ".v0");
+        assert!(older.check_readable_as::<topics::Detections>().is_err());
+        let mut bigger = recorded;
+        bigger.element_size += 4;
+        assert!(bigger.check_readable_as::<topics::Detections>().is_err());
     }
 
     #[test]

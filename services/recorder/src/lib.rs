@@ -27,8 +27,8 @@ pub mod viz;
 mod writer;
 
 pub use channel::{
-    decode_message, element_bytes, header_bytes, message_bytes, ChannelSpec, BYTE_ORDER,
-    RAW_ENCODING,
+    decode_message, decode_message_body, element_bytes, header_bytes, message_bytes, ChannelSpec,
+    BYTE_ORDER, RAW_ENCODING,
 };
 pub use config::{Compression, RecorderConfig};
 pub use error::RecorderError;
