@@ -4,11 +4,11 @@
 //! runs `launch/dca1000-file.toml` (or `dca1000-file-icp.toml` for a tracker + ICP pipeline)
 //! on it.
 
-use anyhow::{bail, Context, Result};
+use crate::services::capture;
+use anyhow::{Context, Result};
 use egoradar_capture::dca1000_export::{export_simulation, on_board, ExportOptions};
 use egoradar_capture::ti_cfg::Device;
-use egoradar_capture::{SimulationConfig, Simulator};
-use egoradar_types::RadarConfig;
+use egoradar_capture::Simulator;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -43,17 +43,6 @@ fn parse_device(flag: &str, d: &str) -> Result<Device> {
     Device::parse(d).with_context(|| format!("{flag} `{d}`: expected xwr14xx, xwr16xx or xwr18xx"))
 }
 
-/// The radar of a capture section: a preset name or a radar TOML file (as the capture
-/// service reads `radar`).
-fn load_radar(spec: &str) -> Result<RadarConfig> {
-    if egoradar_types::config::PRESET_NAMES.contains(&spec) {
-        return Ok(RadarConfig::preset(spec)?);
-    }
-    let text = std::fs::read_to_string(spec)
-        .with_context(|| format!("radar `{spec}` is neither a preset nor a readable file"))?;
-    RadarConfig::from_toml(&text).with_context(|| format!("radar configuration {spec}"))
-}
-
 pub fn export(args: &ExportArgs) -> Result<()> {
     let launch =
         egoradar_launcher::load_launch(&args.launch, &args.set, crate::services::KNOWN_SERVICES)?;
@@ -67,34 +56,19 @@ pub fn export(args: &ExportArgs) -> Result<()> {
             .find(|p| p.service == "capture")
             .with_context(|| format!("{}: no capture process", args.launch.display()))?,
     };
-    let mut section = process.config.clone();
-    let source = match section.remove("source") {
-        None => "simulator".to_string(),
-        Some(toml::Value::String(s)) => s,
-        Some(other) => bail!("{}.source must be a string, found {other}", process.name),
-    };
-    if source != "simulator" {
-        bail!(
-            "{}: process `{}` has source `{source}`: only a simulated run can be exported",
+    let parts = capture::simulator_section(process.config.clone()).with_context(|| {
+        format!(
+            "{}: process `{}`: only a simulated run can be exported",
             args.launch.display(),
             process.name
-        );
-    }
-    let radar_spec = match section.remove("radar") {
-        None => "wheelchair-79g".to_string(),
-        Some(toml::Value::String(s)) => s,
-        Some(other) => bail!("{}.radar must be a string, found {other}", process.name),
-    };
-    let mut radar = load_radar(&radar_spec).with_context(|| format!("radar = {radar_spec:?}"))?;
+        )
+    })?;
+    let mut radar = parts.radar;
     let original = radar.name.clone();
     if let Some(d) = &args.on_board {
         radar = on_board(&radar, parse_device("--on-board", d)?)?;
     }
-    section.remove("pacing");
-    let sim_config: SimulationConfig = section
-        .try_into()
-        .with_context(|| format!("{}: simulation settings", process.name))?;
-    let sim = Simulator::new(radar, &sim_config).context("simulation settings")?;
+    let sim = Simulator::new(radar, &parts.simulation).context("simulation settings")?;
     let options = ExportOptions {
         device: match (&args.device, &args.on_board) {
             (Some(d), _) => Some(parse_device("--device", d)?),

@@ -767,7 +767,20 @@ fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
     })
 }
 
-fn parse_simulator(mut section: toml::Table) -> Result<SimSettings> {
+/// What a simulator capture section describes: the radar, whether frames are held to their
+/// real time (`pacing`; `None`: the pipeline's), and the simulated run.
+pub struct SimulatorSection {
+    pub radar: RadarConfig,
+    pub realtime: Option<bool>,
+    pub simulation: SimulationConfig,
+}
+
+/// The simulator settings of a capture section whose `source` is `simulator` (or absent).
+pub fn simulator_section(mut section: toml::Table) -> Result<SimulatorSection> {
+    let source = take_string(&mut section, "source")?.unwrap_or_else(|| "simulator".into());
+    if source != "simulator" {
+        bail!("capture.source is `{source}`, not `simulator`");
+    }
     let radar_spec = take_string(&mut section, "radar")?.unwrap_or_else(|| "wheelchair-79g".into());
     let radar =
         load_radar(&radar_spec).with_context(|| format!("capture.radar = {radar_spec:?}"))?;
@@ -775,11 +788,21 @@ fn parse_simulator(mut section: toml::Table) -> Result<SimSettings> {
         .map(|p| Pacing::parse(&p).map(|p| p == Pacing::Live))
         .transpose()
         .context("capture.pacing")?;
-    let sim_config: SimulationConfig = section.try_into().context("capture simulation settings")?;
-    let sim = Simulator::new(radar.clone(), &sim_config).context("capture simulation settings")?;
-    Ok(SimSettings {
+    let simulation: SimulationConfig = section.try_into().context("capture simulation settings")?;
+    Ok(SimulatorSection {
         radar,
         realtime,
+        simulation,
+    })
+}
+
+fn parse_simulator(section: toml::Table) -> Result<SimSettings> {
+    let parts = simulator_section(section)?;
+    let sim = Simulator::new(parts.radar.clone(), &parts.simulation)
+        .context("capture simulation settings")?;
+    Ok(SimSettings {
+        radar: parts.radar,
+        realtime: parts.realtime,
         sim,
     })
 }
@@ -949,4 +972,36 @@ fn run_simulator(settings: SimSettings) -> Result<()> {
         cube.dropped()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table(text: &str) -> toml::Table {
+        text.parse().unwrap()
+    }
+
+    #[test]
+    fn a_simulator_section_gives_its_radar_pacing_and_run_and_nothing_else_passes() {
+        let parts = simulator_section(table(
+            "radar = \"iwr1443\"\npacing = \"live\"\nscene = \"warehouse\"\nflight = 2",
+        ))
+        .unwrap();
+        assert_eq!(
+            parts.radar.name,
+            RadarConfig::preset("iwr1443").unwrap().name
+        );
+        assert_eq!(parts.realtime, Some(true));
+        // No source is a simulation of the default radar, paced by the pipeline.
+        let default = simulator_section(table("scene = \"pillars\"")).unwrap();
+        assert_eq!(default.realtime, None);
+        let err = simulator_section(table("source = \"mcap\"\nfile = \"x.mcap\""))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("`mcap`, not `simulator`"), "{err}");
+        assert!(simulator_section(table("scene = \"pillars\"\nradar = \"no-such\"")).is_err());
+        assert!(simulator_section(table("")).is_err(), "no scene");
+        assert!(simulator_section(table("scene = \"pillars\"\nradar = 3")).is_err());
+    }
 }

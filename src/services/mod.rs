@@ -1,7 +1,7 @@
 //! Service entry points: each wires one library to its topics and runs as its own process
 //! (`egoradar service <name> --config FILE`, started by the launcher).
 
-mod capture;
+pub mod capture;
 mod dsp;
 mod evaluator;
 mod matcher;
