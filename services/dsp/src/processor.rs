@@ -953,12 +953,15 @@ impl Processor {
         let v = doppler_bin * self.velocity_bin_mps();
         let range = self.range_of_bin(range_bin, v).max(0.0);
         let az = self.axis.angle_at(azimuth_bin);
-        // Radar frame, then the mount into base_link (REP 103: x forward, y left, z up).
-        let (xr, yr, zr) = (
-            range * elevation.cos() * az.cos(),
-            range * elevation.cos() * az.sin(),
-            range * elevation.sin(),
-        );
+        // Radar frame, then the mount into base_link (REP 103: x forward, y left, z up). The
+        // horizontal array measures the direction cosine y/R = sin(az)·cos(el), whose angle is
+        // the map's (compressed) azimuth, and the raised transmitter z/R = sin(el); x/R is
+        // what is left of the unit vector. (R·cos(el)·(cos az, sin az) would pull an elevated
+        // scatterer towards boresight by cos(el), more the nearer it comes at a fixed height:
+        // a drone's straight flight past shelves then looks like a slow turn.)
+        let (uy, uz) = (az.sin(), elevation.sin());
+        let ux = (1.0 - uy * uy - uz * uz).max(0.0).sqrt();
+        let (xr, yr, zr) = (range * ux, range * uy, range * uz);
         let mount = &self.radar.mount;
         let (sy, cy) = mount.yaw_rad.sin_cos();
         let db = |p: f32| 10.0 * p.max(1e-30).log10();

@@ -318,5 +318,21 @@ fn iwr1443_an_elevated_scatterer_shows_at_the_compressed_azimuth_with_its_elevat
         eprintln!("az {az}° el {el}°: shown at {shown:.2}°; P(R, θ) peak {det_az:.2}°, keypoint {key_az:.2}° elevation {key_el:.2}°");
         assert!((det_az - shown).abs() < 0.2 && (key_az - shown).abs() < 0.2);
         assert!((key_el - el).abs() < 1.0, "elevation {key_el} for {el}");
+        // Its place in base_link is the scatterer's own, elevation and all.
+        let (a, e) = (az.to_radians(), el.to_radians());
+        let m = &radar.mount;
+        let (sy, cy) = m.yaw_rad.sin_cos();
+        let (xr, yr) = (5.0 * e.cos() * a.cos(), 5.0 * e.cos() * a.sin());
+        let truth = [
+            m.x_m + cy * xr - sy * yr,
+            m.y_m + sy * xr + cy * yr,
+            m.height_m + 5.0 * e.sin(),
+        ];
+        let got = [key.x_m as f64, key.y_m as f64, key.z_m as f64];
+        let off = (0..3)
+            .map(|i| (got[i] - truth[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(off < 0.1, "az {az}° el {el}°: at {got:?}, truly {truth:?}");
     }
 }

@@ -1,0 +1,400 @@
+//! Re-run the odometry offline on a run's recording, with changed settings, and see how it
+//! turns: each turn of the ground truth with the yaw the odometry measured over it, the yaw
+//! drift of each straight, the steps whose yaw is off by more than 1°, and the yaw ATE. For
+//! tuning a matcher without re-simulating the radar (a warehouse flight re-runs in seconds).
+//!
+//! ```text
+//! cargo run --release --example odometry_turns -- RUN_DIR grid|icp [key=value ...]
+//! cargo run --release --example odometry_turns -- /tmp/f2 grid keyframe.max_rotation_deg=6.0
+//! cargo run --release --example odometry_turns -- /tmp/fi icp keyframe.enabled=false
+//! ```
+//! `RUN_DIR` holds `recording.mcap` and `groundtruth.tum`. `grid` re-runs the grid search on
+//! the recorded `range_azimuth` maps and `keypoints` (and needs the `config`), `icp` the ICP
+//! odometry on the recorded `tracks`; each `key=value` is a TOML line of that matcher's
+//! `[process.matcher]` settings.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use egoradar_matcher::{GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig};
+use egoradar_recorder::{decode_message_body, read_recording_with, RecordedMessage};
+use egoradar_tracker::{Tracker, TrackerConfig};
+use egoradar_types::frames::{parse_tum, wrap_angle};
+use egoradar_types::msg::{Detection, RangeAzimuthHeader, Track, FLAG_INVALID};
+use egoradar_types::topics::{
+    parse_service_name, Detections, Keypoints, RadarConfigTopic, RangeAzimuth, Topic, Tracks,
+};
+use egoradar_types::{RadarConfig, Se2, TumPose};
+
+/// A ground-truth yaw rate above this is a turn, rad/s.
+const TURN_RATE: f64 = 0.05;
+/// A step whose yaw is off the truth's by more than this is listed, rad.
+const STEP_YAW_OUTLIER: f64 = 1.0 * std::f64::consts::PI / 180.0;
+
+/// What the recording holds for the odometry, by stamp.
+#[derive(Default)]
+struct Recorded {
+    radar: Option<String>,
+    maps: BTreeMap<u64, (RangeAzimuthHeader, Vec<f32>)>,
+    keypoints: BTreeMap<u64, Vec<Detection>>,
+    tracks: BTreeMap<u64, Vec<Track>>,
+    /// The tracker's turn of each frame, when it was re-run and measured one.
+    turns: BTreeMap<u64, f64>,
+    /// Detections, empty for a frame the DSP flagged (the tracker only predicts then).
+    detections: BTreeMap<u64, Vec<Detection>>,
+}
+
+impl Recorded {
+    fn add(&mut self, m: &RecordedMessage) -> Result<(), String> {
+        let Some((_, topic)) = parse_service_name(m.topic.trim_start_matches('/')) else {
+            return Ok(());
+        };
+        match topic {
+            t if t == RangeAzimuth::NAME => {
+                let (h, p) = decode_message_body::<RangeAzimuth>(&m.data)?;
+                if !h.stream.is_end_of_stream() {
+                    self.maps.insert(h.stream.stamp_ns, (h, p));
+                }
+            }
+            t if t == Keypoints::NAME => {
+                let (h, k) = decode_message_body::<Keypoints>(&m.data)?;
+                if !h.stream.is_end_of_stream() {
+                    self.keypoints.insert(h.stream.stamp_ns, k);
+                }
+            }
+            t if t == Tracks::NAME => {
+                let (h, k) = decode_message_body::<Tracks>(&m.data)?;
+                if !h.stream.is_end_of_stream() {
+                    self.tracks.insert(h.stream.stamp_ns, k);
+                }
+            }
+            t if t == Detections::NAME => {
+                let (h, d) = decode_message_body::<Detections>(&m.data)?;
+                if !h.stream.is_end_of_stream() {
+                    let usable = h.stream.flags & FLAG_INVALID == 0;
+                    self.detections
+                        .insert(h.stream.stamp_ns, if usable { d } else { Vec::new() });
+                }
+            }
+            t if t == RadarConfigTopic::NAME && self.radar.is_none() => {
+                let (_, text) = decode_message_body::<RadarConfigTopic>(&m.data)?;
+                self.radar = Some(String::from_utf8_lossy(&text).into_owned());
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// One estimated pose, and what the matcher said about the step to it.
+struct Estimate {
+    pose: TumPose,
+    note: String,
+}
+
+fn estimate(stamp_ns: u64, p: Se2, note: String) -> Estimate {
+    Estimate {
+        pose: TumPose {
+            stamp_ns,
+            x: p.x,
+            y: p.y,
+            z: 0.0,
+            yaw: p.yaw,
+        },
+        note,
+    }
+}
+
+/// The grid search over the recorded maps: poses, invalid steps, keyframes.
+fn run_grid(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
+    let cfg: GridOdometryConfig = toml::from_str(settings).context("grid settings")?;
+    let radar = rec
+        .radar
+        .as_deref()
+        .context("the recording has no radar configuration")?;
+    let m = RadarConfig::from_toml(radar)?.mount;
+    let mut odo = GridOdometry::new(cfg, Se2::new(m.x_m, m.y_m, m.yaw_rad))?;
+    let (mut est, mut invalid) = (Vec::new(), 0);
+    for (&stamp, (h, power)) in &rec.maps {
+        let Some(kps) = rec.keypoints.get(&stamp) else {
+            continue;
+        };
+        match odo.process(h, power, kps) {
+            Ok(Some(out)) => {
+                invalid += (out.odometry.flags != 0) as u32;
+                let g = &out.grid;
+                let note = format!(
+                    "{:?}, score {:.3}, {} keypoints",
+                    g.status, g.score, g.keypoints_used
+                );
+                est.push(estimate(stamp, out.odometry.pose, note));
+            }
+            Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
+            Err(e) => eprintln!("frame at {stamp} ns: {e}"),
+        }
+    }
+    Ok((est, invalid, odo.keyframes()))
+}
+
+/// The ICP odometry over the recorded tracks: poses, invalid steps, keyframes.
+fn run_icp(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
+    let cfg: MatcherConfig = toml::from_str(settings).context("ICP settings")?;
+    let mut odo = IcpOdometry::new(cfg)?;
+    let (mut est, mut invalid) = (Vec::new(), 0);
+    for (&stamp, tracks) in &rec.tracks {
+        match odo.process_tracks(stamp, tracks, rec.turns.get(&stamp).copied()) {
+            Ok(Some(out)) => {
+                invalid += (out.odometry.flags != 0) as u32;
+                let r = &out.icp;
+                let note = format!(
+                    "{:?}, {} pairs{}, residual {:.3} m, {} iterations",
+                    r.status,
+                    r.points_used,
+                    if out.used_track_ids { " by id" } else { "" },
+                    r.residual_rms_m,
+                    r.iterations
+                );
+                est.push(estimate(stamp, out.odometry.pose, note));
+            }
+            Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
+            Err(e) => eprintln!("frame at {stamp} ns: {e}"),
+        }
+    }
+    Ok((est, invalid, odo.keyframes()))
+}
+
+/// The tracker re-run over the recorded detections with the radar's defaults and
+/// `overrides` (TOML of its settings), as the pipeline's tracker process does: the tracks of
+/// each frame, and the turn it applied to them, rad.
+#[allow(clippy::type_complexity)]
+fn retrack(
+    rec: &Recorded,
+    overrides: &str,
+) -> Result<(BTreeMap<u64, Vec<Track>>, Vec<Option<f64>>)> {
+    fn merge(into: &mut toml::Table, from: toml::Table) {
+        for (k, v) in from {
+            match (into.get_mut(&k), v) {
+                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                (_, v) => {
+                    into.insert(k, v);
+                }
+            }
+        }
+    }
+    let radar = rec
+        .radar
+        .as_deref()
+        .context("the recording has no radar configuration")?;
+    let mut table =
+        toml::Table::try_from(TrackerConfig::from_radar(&RadarConfig::from_toml(radar)?))?;
+    merge(
+        &mut table,
+        toml::from_str(overrides).context("tracker settings")?,
+    );
+    let mut tracker = Tracker::new(table.try_into().context("tracker settings")?)?;
+    let (mut tracks, mut turns) = (BTreeMap::new(), Vec::new());
+    for (&stamp, detections) in &rec.detections {
+        tracks.insert(stamp, tracker.update(stamp, detections, None)?);
+        turns.push(
+            tracker
+                .last_stats()
+                .turn_estimated
+                .then(|| tracker.last_turn_rad()),
+        );
+    }
+    Ok((tracks, turns))
+}
+
+fn ground_truth(dir: &std::path::Path) -> Result<Vec<TumPose>> {
+    let path = dir.join("groundtruth.tum");
+    parse_tum(&std::fs::read_to_string(&path).context("groundtruth.tum")?)
+        .with_context(|| path.display().to_string())
+}
+
+/// The tracker's turn per frame against the true yaw change.
+fn report_turns(dir: &std::path::Path, rec: &Recorded, turns: &[Option<f64>]) -> Result<()> {
+    let gt: BTreeMap<u64, f64> = ground_truth(dir)?
+        .into_iter()
+        .map(|p| (p.stamp_ns, p.yaw))
+        .collect();
+    let stamps: Vec<u64> = rec.detections.keys().copied().collect();
+    let (mut sq, mut n, mut over1) = (0.0, 0u32, 0u32);
+    // Σ error while turning and while going straight.
+    let (mut turning_err, mut straight_err, mut turned) = (0.0, 0.0, 0.0);
+    for (k, w) in stamps.windows(2).enumerate() {
+        let (Some(a), Some(b)) = (gt.get(&w[0]), gt.get(&w[1])) else {
+            continue;
+        };
+        let Some(turn) = turns[k + 1] else { continue };
+        let truth = wrap_angle(b - a);
+        let err = wrap_angle(turn - truth);
+        let dt = (w[1] - w[0]) as f64 * 1e-9;
+        if dt > 0.0 && (truth / dt).abs() > TURN_RATE {
+            turning_err += err * truth.signum();
+            turned += truth.abs();
+        } else {
+            straight_err += err;
+        }
+        sq += err * err;
+        n += 1;
+        if err.abs() > STEP_YAW_OUTLIER {
+            over1 += 1;
+            println!(
+                "  tracker turn at {:8.1} s: true {:+.2}°, estimated {:+.2}°",
+                w[1] as f64 * 1e-9,
+                truth.to_degrees(),
+                turn.to_degrees()
+            );
+        }
+    }
+    println!(
+        "tracker turn: {n} frames, rms error {:.3}°, {over1} off by more than {:.0}°; turns ×{:.4}, drift on the straights {:+.2}°",
+        (sq / n.max(1) as f64).sqrt().to_degrees(),
+        STEP_YAW_OUTLIER.to_degrees(),
+        1.0 + turning_err / turned.max(f64::MIN_POSITIVE),
+        straight_err.to_degrees()
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let usage = "usage: odometry_turns RUN_DIR grid|icp [key=value ...] [tracker.key=value ...]";
+    let mut args = std::env::args().skip(1);
+    let dir = PathBuf::from(args.next().context(usage)?);
+    let method = args.next().context(usage)?;
+    let (tracker_args, matcher_args): (Vec<String>, Vec<String>) =
+        args.partition(|a| a.starts_with("tracker."));
+    let settings = matcher_args.join("\n");
+
+    let mut rec = Recorded::default();
+    let mut failure = None;
+    let recording = dir.join("recording.mcap");
+    let report = read_recording_with(&recording, |m| {
+        if let Err(e) = rec.add(&m) {
+            failure.get_or_insert(format!("{} message {}: {e}", m.topic, m.sequence));
+        }
+    })?;
+    if let Some(f) = failure {
+        bail!("{}: {f}", recording.display());
+    }
+    if let Some((at, why)) = &report.stopped_at {
+        eprintln!("{}: read up to byte {at} ({why})", recording.display());
+    }
+    if !tracker_args.is_empty() || method == "icp" && rec.tracks.is_empty() {
+        let overrides: Vec<&str> = tracker_args
+            .iter()
+            .map(|a| a.trim_start_matches("tracker."))
+            .collect();
+        let (tracks, turns) = retrack(&rec, &overrides.join("\n"))?;
+        println!("tracker re-run over {} frames", tracks.len());
+        report_turns(&dir, &rec, &turns)?;
+        rec.turns = rec
+            .detections
+            .keys()
+            .zip(&turns)
+            .filter_map(|(&s, t)| Some((s, (*t)?)))
+            .collect();
+        rec.tracks = tracks;
+    }
+    let (est, invalid, keyframes) = match method.as_str() {
+        "grid" => run_grid(&rec, &settings)?,
+        "icp" => run_icp(&rec, &settings)?,
+        other => bail!("method `{other}`: {usage}"),
+    };
+    let notes: Vec<String> = est.iter().map(|e| e.note.clone()).collect();
+    let est: Vec<TumPose> = est.into_iter().map(|e| e.pose).collect();
+
+    let gt = ground_truth(&dir)?;
+    let pairs = egoradar_eval::associate(&gt, &est, 1_000_000);
+    if pairs.len() < 2 {
+        bail!("fewer than two estimated poses match the ground truth");
+    }
+    // Yaw relative to the first pose, unwrapped along the run.
+    let (g0, e0) = (gt[pairs[0].0].yaw, est[pairs[0].1].yaw);
+    let mut yaw_err2 = 0.0;
+    // The open segment: a turn (Σ true, Σ estimated yaw) or a straight (Σ drift, frames).
+    let (mut turn_gt, mut turn_est, mut in_turn) = (0.0, 0.0, false);
+    let (mut sum_gt, mut sum_est) = (0.0, 0.0);
+    let mut straight_drift = 0.0;
+    let (mut seg_drift, mut seg_frames) = (0.0, 0u32);
+    let (mut seg_sq, mut segs) = (0.0, 0u32);
+    let mut close_turn = |turn_gt: f64, turn_est: f64| {
+        println!(
+            "  {:8.2}° → {:8.2}°  (×{:.4}, error {:+.2}°)",
+            turn_gt.to_degrees(),
+            turn_est.to_degrees(),
+            turn_est / turn_gt,
+            (turn_est - turn_gt).to_degrees()
+        );
+        sum_gt += turn_gt.abs();
+        sum_est += turn_est * turn_gt.signum();
+    };
+    let mut outliers = Vec::new();
+    let mut close_straight = |seg_drift: f64, seg_frames: u32| {
+        if seg_frames > 1 {
+            seg_sq += seg_drift * seg_drift;
+            segs += 1;
+            println!(
+                "  straight: {seg_frames:4} frames, yaw drift {:+.2}°",
+                seg_drift.to_degrees()
+            );
+        }
+    };
+    println!("straights and turns (ground truth vs odometry):");
+    for w in pairs.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let dg = wrap_angle(gt[b.0].yaw - gt[a.0].yaw);
+        let de = wrap_angle(est[b.1].yaw - est[a.1].yaw);
+        let dt = (gt[b.0].stamp_ns - gt[a.0].stamp_ns) as f64 * 1e-9;
+        let turning = dt > 0.0 && (dg / dt).abs() > TURN_RATE;
+        if turning && !in_turn {
+            close_straight(seg_drift, seg_frames);
+            (seg_drift, seg_frames, in_turn) = (0.0, 0, true);
+        } else if !turning && in_turn {
+            close_turn(turn_gt, turn_est);
+            (turn_gt, turn_est, in_turn) = (0.0, 0.0, false);
+        }
+        if turning {
+            turn_gt += dg;
+            turn_est += de;
+        } else {
+            straight_drift += de - dg;
+            seg_drift += de - dg;
+            seg_frames += 1;
+        }
+        if wrap_angle(de - dg).abs() > STEP_YAW_OUTLIER {
+            outliers.push(format!(
+                "  step {:4} at {:8.1} s: true {:+.2}°, estimated {:+.2}° ({})",
+                b.1,
+                est[b.1].stamp_ns as f64 * 1e-9,
+                dg.to_degrees(),
+                de.to_degrees(),
+                notes[b.1]
+            ));
+        }
+        let e = wrap_angle((est[b.1].yaw - e0) - (gt[b.0].yaw - g0));
+        yaw_err2 += e * e;
+    }
+    if in_turn {
+        close_turn(turn_gt, turn_est);
+    } else {
+        close_straight(seg_drift, seg_frames);
+    }
+    println!(
+        "steps off the true yaw by more than {:.0}°:",
+        STEP_YAW_OUTLIER.to_degrees()
+    );
+    for o in &outliers {
+        println!("{o}");
+    }
+    println!(
+        "frames {}, invalid steps {invalid}, keyframes {keyframes}; all turns ×{:.4}; yaw drift on the straights {:+.2}° (rms per straight {:.2}°); ATE_yaw rmse {:.3}°",
+        est.len(),
+        sum_est / sum_gt.max(f64::MIN_POSITIVE),
+        straight_drift.to_degrees(),
+        (seg_sq / segs.max(1) as f64).sqrt().to_degrees(),
+        (yaw_err2 / (pairs.len() - 1) as f64).sqrt().to_degrees()
+    );
+    Ok(())
+}
