@@ -35,11 +35,14 @@ const STEP_YAW_OUTLIER: f64 = 1.0 * std::f64::consts::PI / 180.0;
 /// What the recording holds for the odometry, by stamp.
 #[derive(Default)]
 struct Recorded {
+    /// The tracker is re-run: the recorded tracks are not read (they may be of another
+    /// layout).
+    retrack: bool,
     radar: Option<String>,
     maps: BTreeMap<u64, (RangeAzimuthHeader, Vec<f32>)>,
     keypoints: BTreeMap<u64, Vec<Detection>>,
     tracks: BTreeMap<u64, Vec<Track>>,
-    /// The tracker's turn of each frame, when it was re-run and measured one.
+    /// The tracker's turn of each frame, when it measured one.
     turns: BTreeMap<u64, f64>,
     /// Detections, empty for a frame the DSP flagged (the tracker only predicts then).
     detections: BTreeMap<u64, Vec<Detection>>,
@@ -63,10 +66,13 @@ impl Recorded {
                     self.keypoints.insert(h.stream.stamp_ns, k);
                 }
             }
-            t if t == Tracks::NAME => {
+            t if t == Tracks::NAME && !self.retrack => {
                 let (h, k) = decode_message_body::<Tracks>(&m.data)?;
                 if !h.stream.is_end_of_stream() {
                     self.tracks.insert(h.stream.stamp_ns, k);
+                    if let Some(turn) = h.measured_turn() {
+                        self.turns.insert(h.stream.stamp_ns, turn);
+                    }
                 }
             }
             t if t == Detections::NAME => {
@@ -267,7 +273,10 @@ fn main() -> Result<()> {
         args.partition(|a| a.starts_with("tracker."));
     let settings = matcher_args.join("\n");
 
-    let mut rec = Recorded::default();
+    let mut rec = Recorded {
+        retrack: !tracker_args.is_empty(),
+        ..Recorded::default()
+    };
     let mut failure = None;
     let recording = dir.join("recording.mcap");
     let report = read_recording_with(&recording, |m| {
@@ -281,7 +290,7 @@ fn main() -> Result<()> {
     if let Some((at, why)) = &report.stopped_at {
         eprintln!("{}: read up to byte {at} ({why})", recording.display());
     }
-    if !tracker_args.is_empty() || method == "icp" && rec.tracks.is_empty() {
+    if rec.retrack || method == "icp" && rec.tracks.is_empty() {
         let overrides: Vec<&str> = tracker_args
             .iter()
             .map(|a| a.trim_start_matches("tracker."))

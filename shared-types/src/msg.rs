@@ -222,10 +222,23 @@ pub struct Track {
 }
 
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.TracksHeader.v1")]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("egoradar.TracksHeader.v2")]
 pub struct TracksHeader {
     pub stream: StreamHeader,
+    /// The platform's turn since the previous frame as the tracker measured it from its
+    /// tracks before associating (counter-clockwise positive), rad; 0 when it measured none.
+    pub turn_rad: f64,
+    /// Tracks whose bearing change voted for `turn_rad`; 0: no turn was measured.
+    pub turn_support: u32,
+    pub _reserved: u32,
+}
+
+impl TracksHeader {
+    /// The tracker's measured turn, rad, if it measured one.
+    pub fn measured_turn(&self) -> Option<f64> {
+        (self.turn_support > 0 && self.turn_rad.is_finite()).then_some(self.turn_rad)
+    }
 }
 
 /// Odometry methods.

@@ -161,7 +161,7 @@ fn run_icp(
             if h.stream.is_end_of_stream() {
                 return Ok(());
             }
-            match icp.process_tracks(h.stream.stamp_ns, ts) {
+            match icp.process_tracks(h.stream.stamp_ns, ts, h.measured_turn()) {
                 Ok(step) => out.frame(h.stream.stamp_ns, step.as_ref().map(|s| &s.odometry)),
                 Err(e) => {
                     errors += 1;

@@ -65,8 +65,12 @@ pub fn run(settings: Settings) -> Result<()> {
                 }
             }
             let flags = h.stream.flags;
+            let turn = tracker.as_ref().and_then(|t| t.last_estimated_turn());
             tracks.publish_with(h.stream.stamp_ns, out.len(), |th, e| {
                 th.stream.flags = flags;
+                if let Some((rad, support)) = turn {
+                    (th.turn_rad, th.turn_support) = (rad, support);
+                }
                 e.copy_from_slice(&out);
                 Ok(())
             })?;

@@ -118,7 +118,9 @@ fn run(
         let t0 = Instant::now();
         tracker.update_into(stamp, dets, ego, &mut tracks).unwrap();
         let t1 = Instant::now();
-        let out = matcher.process_tracks(stamp, &tracks).unwrap();
+        // As the pipeline: the tracker's own turn estimate travels with its tracks.
+        let turn = tracker.last_estimated_turn().map(|(turn, _)| turn);
+        let out = matcher.process_tracks(stamp, &tracks, turn).unwrap();
         let t2 = Instant::now();
         if let Some(o) = out {
             est = o.odometry.pose;

@@ -1643,7 +1643,7 @@ fn grid_keyframe<'de, D: serde::Deserializer<'de>>(d: D) -> Result<KeyframeConfi
 /// the field of view and the turns came out short (×0.989 on warehouse flight 2, against
 /// ×0.995 frame to frame), which cost more than the keyframes saved on the straights; with
 /// the limit they keep both (README, "Where the yaw error comes from";
-/// `examples/grid_turns.rs` measures it).
+/// `examples/odometry_turns.rs` measures it).
 pub fn grid_keyframe_default() -> KeyframeConfig {
     KeyframeConfig {
         enabled: true,

@@ -175,6 +175,9 @@ pub enum IcpStatus {
     TooFewInliers,
     NotConverged,
     NonFinite,
+    /// Converged, but refused by the odometry: its rotation disagrees with the tracker's own
+    /// estimate of the turn ([`crate::icp_odometry::TrackerTurnConfig`]).
+    DisagreesWithTurn,
 }
 
 /// The transform of the point sets, `x_{k+1} ≈ R x_k + t`, and its quality.

@@ -53,6 +53,61 @@ pub struct MatcherConfig {
     /// chained steps add up the part that changes (track turnover, re-weighting) on every
     /// frame, the keyframe match once per keyframe.
     pub keyframe: KeyframeConfig,
+    /// The tracker's own estimate of each frame's turn, a second measurement of the step's
+    /// yaw.
+    pub tracker_turn: TrackerTurnConfig,
+}
+
+/// How the tracker's estimate of a frame's turn ([`IcpOdometry::process_tracks`]'s `turn`)
+/// enters the step. The tracker measures the turn from all its tracks' bearing changes before
+/// it associates (its turn search), so it does not share ICP's failure: a step matched from a
+/// few nearest-neighbour pairs that lands a few degrees off (on warehouse flight 3, three
+/// steps 4–7° off on straights, ATE_yaw 6.6°). Its own error is small per frame (0.20° RMS,
+/// none beyond 1° over flight 3) but biased (+6° over that flight's straights), so it counts
+/// as 1° here: enough to refuse those steps, too little to pass its bias on. Measured with
+/// `examples/odometry_turns.rs` on flights 1 / 2 / 3: odometry ATE_yaw 0.72 / 2.36 / 6.56°
+/// without, 0.60 / 2.39 / 1.22° with it; σ 0.25° and a 5σ gate gave 1.22 / 2.10 / 2.50°.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerTurnConfig {
+    pub enabled: bool,
+    /// Standard deviation of the tracker's turn, degrees.
+    pub sigma_deg: f64,
+    /// An ICP step whose yaw differs from the turn by more than this many sigmas (of both)
+    /// is matched again from the turn, and refused if it still disagrees.
+    pub max_disagreement_sigma: f64,
+}
+
+impl Default for TrackerTurnConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            sigma_deg: 1.0,
+            max_disagreement_sigma: 2.0,
+        }
+    }
+}
+
+impl TrackerTurnConfig {
+    /// The step's yaw combined with the measured `turn` (rad): the one-dimensional Kalman
+    /// update of (dx, dy, dyaw) by a direct measurement of dyaw. `None` when the two disagree
+    /// beyond the gate.
+    pub fn fuse(&self, step: Se2, cov: &Matrix3<f64>, turn: f64) -> Option<(Se2, Matrix3<f64>)> {
+        let r = self.sigma_deg.to_radians().powi(2);
+        let s = cov[(2, 2)] + r;
+        let d = egoradar_types::frames::wrap_angle(turn - step.yaw);
+        if !(s > 0.0 && d * d <= self.max_disagreement_sigma.powi(2) * s) {
+            return None;
+        }
+        let k = cov.column(2) / s;
+        let fused = Se2::new(
+            step.x + k[0] * d,
+            step.y + k[1] * d,
+            egoradar_types::frames::wrap_angle(step.yaw + k[2] * d),
+        );
+        let p = cov - k * cov.row(2);
+        Some((fused, (p + p.transpose()) * 0.5))
+    }
 }
 
 impl Default for MatcherConfig {
@@ -66,6 +121,7 @@ impl Default for MatcherConfig {
             bootstrap_with_tentative: true,
             weight_by_track_covariance: true,
             keyframe: KeyframeConfig::default(),
+            tracker_turn: TrackerTurnConfig::default(),
         }
     }
 }
@@ -78,6 +134,8 @@ pub enum MatcherError {
     Odometry(&'static str, String),
     #[error("keyframe configuration field `{0}`: {1}")]
     Keyframe(&'static str, String),
+    #[error("tracker_turn configuration field `{0}`: {1}")]
+    TrackerTurn(&'static str, String),
     #[error("frame time went backwards: {now_ns} ns after {last_ns} ns")]
     TimeWentBackwards { last_ns: u64, now_ns: u64 },
 }
@@ -149,6 +207,18 @@ impl IcpOdometry {
         cfg.keyframe
             .validate()
             .map_err(|(f, r)| MatcherError::Keyframe(f, r))?;
+        let t = &cfg.tracker_turn;
+        for (field, value) in [
+            ("sigma_deg", t.sigma_deg),
+            ("max_disagreement_sigma", t.max_disagreement_sigma),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(MatcherError::TrackerTurn(
+                    field,
+                    format!("must be positive and finite, got {value}"),
+                ));
+            }
+        }
         let odo = Odometry::new(cfg.odometry.clone());
         Ok(Self {
             cfg,
@@ -172,11 +242,14 @@ impl IcpOdometry {
         self.odo.twist()
     }
 
-    /// One frame of tracks. `None` for the first frame (nothing to match against yet).
+    /// One frame of tracks, and the platform's turn since the last frame if the tracker
+    /// measured it (rad, counter-clockwise positive). `None` for the first frame (nothing to
+    /// match against yet).
     pub fn process_tracks(
         &mut self,
         stamp_ns: u64,
         tracks: &[Track],
+        turn: Option<f64>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
         let mut frame = std::mem::take(&mut self.scratch);
         frame.points.clear();
@@ -200,7 +273,7 @@ impl IcpOdometry {
             }
         }
         frame.stamp_ns = stamp_ns;
-        self.process_frame(frame)
+        self.process_frame(frame, turn)
     }
 
     /// One frame of bare points (ids, if given, must be as many as the points).
@@ -219,10 +292,14 @@ impl IcpOdometry {
         if let Some(ids) = ids.filter(|ids| ids.len() == points.len()) {
             frame.ids.extend_from_slice(ids);
         }
-        self.process_frame(frame)
+        self.process_frame(frame, None)
     }
 
-    fn process_frame(&mut self, frame: Frame) -> Result<Option<MatchOutput>, MatcherError> {
+    fn process_frame(
+        &mut self,
+        frame: Frame,
+        turn: Option<f64>,
+    ) -> Result<Option<MatchOutput>, MatcherError> {
         let Some(prev) = self.prev.take() else {
             self.prev = Some(frame);
             return Ok(None);
@@ -243,30 +320,50 @@ impl IcpOdometry {
         } else {
             Se2::IDENTITY
         };
-        let initial = predicted.inverse();
-        let (mut result, mut used_track_ids) = match_frames(&self.cfg, &prev, &frame, initial);
-        if !result.is_valid() {
-            // A match started a turn away from the truth fails: the prediction carries on the
-            // last step's turn when a turn has just ended, and has none when one begins (on
-            // the simulated drone the fallback then repeated the wrong turn for ten frames).
-            // Try again from the closed-form fit of the shared tracks, then without a turn.
+        let turn = turn.filter(|t| self.cfg.tracker_turn.enabled && t.is_finite());
+        let platform_step =
+            |r: &IcpResult| platform_step_from_point_transform(&r.transform, &r.covariance);
+        // A step is taken when ICP converged and, if the tracker measured the turn, agrees
+        // with it (then it comes out fused with it).
+        let accepted = |r: &IcpResult| {
+            if !r.is_valid() {
+                return None;
+            }
+            let (step, cov) = platform_step(r);
+            match turn {
+                Some(t) => self.cfg.tracker_turn.fuse(step, &cov, t),
+                None => Some((step, cov)),
+            }
+        };
+        let (mut result, mut used_track_ids) =
+            match_frames(&self.cfg, &prev, &frame, predicted.inverse());
+        let mut taken = accepted(&result);
+        if taken.is_none() {
+            // A match started a turn away from the truth fails, or lands in another minimum:
+            // the prediction carries on the last step's turn when a turn has just ended, and
+            // has none when one begins (on the simulated drone the fallback then repeated the
+            // wrong turn for ten frames). Try again from the tracker's turn, from the
+            // closed-form fit of the shared tracks, then without a turn.
             let retries = [
+                turn.map(|t| Se2::new(predicted.x, predicted.y, t).inverse()),
                 kabsch_of_shared_tracks(&prev, &frame),
                 (predicted.yaw != 0.0).then(|| Se2::new(predicted.x, predicted.y, 0.0).inverse()),
             ];
             for start in retries.into_iter().flatten() {
                 let (retry, ids) = match_frames(&self.cfg, &prev, &frame, start);
-                if retry.is_valid() {
-                    (result, used_track_ids) = (retry, ids);
+                if let Some(t) = accepted(&retry) {
+                    (result, used_track_ids, taken) = (retry, ids, Some(t));
                     break;
                 }
+            }
+            if taken.is_none() && result.is_valid() {
+                result.status = IcpStatus::DisagreesWithTurn;
             }
         }
         if result.status != IcpStatus::Ok {
             tracing::debug!(status = ?result.status, points = frame.points.len(), "ICP step invalid, constant-velocity fallback");
         }
-        let (mut step, cov) =
-            platform_step_from_point_transform(&result.transform, &result.covariance);
+        let (mut step, cov) = taken.unwrap_or_else(|| platform_step(&result));
         if !result.is_valid() {
             self.keyframes.reset();
         } else if self.cfg.keyframe.enabled {

@@ -21,6 +21,8 @@ pub use grid_search::{
     GridSearchConfig, GridStatus, Scan, ScanGeometry,
 };
 pub use icp::{IcpConfig, IcpResult, IcpStatus, NeighbourSearch, Point, RobustKernel};
-pub use icp_odometry::{Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError};
+pub use icp_odometry::{
+    Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError, TrackerTurnConfig,
+};
 pub use keyframe::KeyframeConfig;
 pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};

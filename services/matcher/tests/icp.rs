@@ -3,13 +3,13 @@
 
 use egoradar_matcher::icp::{icp, icp_with_pairs, kabsch, spread_m, svd_rotation};
 use egoradar_matcher::{
-    Correspondence, IcpConfig, IcpOdometry, IcpStatus, MatcherConfig, NeighbourSearch, Point,
-    RobustKernel,
+    Correspondence, IcpConfig, IcpOdometry, IcpStatus, MatcherConfig, MatcherError,
+    NeighbourSearch, Point, RobustKernel, TrackerTurnConfig,
 };
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::{Track, FLAG_FALLBACK, FLAG_INVALID, TRACK_CONFIRMED};
 use egoradar_types::Se2;
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -299,7 +299,7 @@ fn drive(correspondence: Correspondence) -> (Se2, Se2, u32) {
             })
             .collect();
         if let Some(out) = m
-            .process_tracks(k * 100_000_000, &tracks_of(&visible))
+            .process_tracks(k * 100_000_000, &tracks_of(&visible), None)
             .unwrap()
         {
             est = out.odometry.pose;
@@ -363,4 +363,110 @@ fn degenerate_frames_publish_a_flagged_constant_velocity_step() {
     assert!(m.process_points(600_000_000, &[], None).unwrap().is_some());
     assert!(m.process_points(100, &[], None).is_err());
     assert!(m.process_points(700_000_000, &[], None).unwrap().is_some());
+}
+
+/// The fusion with the tracker's turn is the Kalman update by a direct measurement of the
+/// yaw: equal variances meet halfway and halve, a correlated x moves with the yaw, and a
+/// turn beyond the gate is refused.
+#[test]
+fn the_trackers_turn_is_a_direct_measurement_of_the_steps_yaw() {
+    let cfg = TrackerTurnConfig {
+        sigma_deg: 0.5,
+        max_disagreement_sigma: 5.0,
+        ..TrackerTurnConfig::default()
+    };
+    let v = 0.5f64.to_radians().powi(2);
+    let mut cov = Matrix3::from_diagonal(&Vector3::new(1e-4, 1e-4, v));
+    cov[(0, 2)] = 0.5 * v;
+    cov[(2, 0)] = 0.5 * v;
+    let step = Se2::new(0.2, 0.0, 0.0);
+    let d = 1f64.to_radians();
+    let (fused, p) = cfg.fuse(step, &cov, d).unwrap();
+    assert!((fused.yaw - d / 2.0).abs() < 1e-12);
+    assert!((fused.x - (0.2 + 0.25 * d)).abs() < 1e-12 && fused.y.abs() < 1e-15);
+    assert!((p[(2, 2)] - v / 2.0).abs() < 1e-15);
+    assert!((p[(0, 2)] - p[(2, 0)]).abs() < 1e-18);
+    // 5 sigma of the two together is 3.5°.
+    assert!(cfg.fuse(step, &cov, 3.4f64.to_radians()).is_some());
+    assert!(cfg.fuse(step, &cov, 3.6f64.to_radians()).is_none());
+}
+
+/// Driving straight past posts whose tracks say so: the tracker's turn close to the truth is
+/// fused in; one 10° off is not believed over the tracks, and the step that contradicts it is
+/// refused and flagged (the constant-velocity fallback carries on).
+#[test]
+fn a_step_that_contradicts_the_trackers_turn_is_refused() {
+    let world: Vec<(u32, Point)> = (0..16u32)
+        .map(|i| {
+            (
+                i,
+                [3.0 + 0.9 * i as f64, if i % 2 == 0 { 2.0 } else { -2.4 }],
+            )
+        })
+        .collect();
+    let frame = |k: u32| -> Vec<Track> {
+        let inv = Se2::new(0.1 * k as f64, 0.0, 0.0).inverse();
+        let pts: Vec<(u32, Point)> = world
+            .iter()
+            .map(|&(id, p)| (id, inv.transform_point(p)))
+            .collect();
+        tracks_of(&pts)
+    };
+    let mut m = IcpOdometry::new(MatcherConfig::default()).unwrap();
+    for k in 0..4 {
+        m.process_tracks(k as u64 * 100_000_000, &frame(k), Some(0.0))
+            .unwrap();
+    }
+    let out = m
+        .process_tracks(400_000_000, &frame(4), Some(0.1f64.to_radians()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(out.icp.status, IcpStatus::Ok);
+    assert_eq!(out.odometry.flags, 0);
+    let yaw = out.odometry.step.dyaw_rad;
+    assert!(
+        yaw > 0.0 && yaw < 0.1f64.to_radians(),
+        "{}°",
+        yaw.to_degrees()
+    );
+    let out = m
+        .process_tracks(500_000_000, &frame(5), Some(10f64.to_radians()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(out.icp.status, IcpStatus::DisagreesWithTurn);
+    assert_eq!(out.odometry.flags, FLAG_INVALID | FLAG_FALLBACK);
+    assert!(
+        (out.odometry.step.dx_m - 0.1).abs() < 0.01,
+        "{:?}",
+        out.odometry.step
+    );
+    // No turn measured: ICP alone, as before.
+    let out = m
+        .process_tracks(600_000_000, &frame(6), None)
+        .unwrap()
+        .unwrap();
+    assert_eq!(out.icp.status, IcpStatus::Ok);
+}
+
+#[test]
+fn tracker_turn_settings_that_make_no_sense_are_refused_by_name() {
+    for (sigma_deg, gate, field) in [
+        (0.0, 2.0, "sigma_deg"),
+        (f64::NAN, 2.0, "sigma_deg"),
+        (1.0, -1.0, "max_disagreement_sigma"),
+        (1.0, f64::INFINITY, "max_disagreement_sigma"),
+    ] {
+        let cfg = MatcherConfig {
+            tracker_turn: TrackerTurnConfig {
+                sigma_deg,
+                max_disagreement_sigma: gate,
+                ..TrackerTurnConfig::default()
+            },
+            ..MatcherConfig::default()
+        };
+        match IcpOdometry::new(cfg) {
+            Err(MatcherError::TrackerTurn(f, _)) => assert_eq!(f, field),
+            other => panic!("{sigma_deg} {gate}: {other:?}"),
+        }
+    }
 }

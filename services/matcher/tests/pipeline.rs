@@ -76,7 +76,10 @@ fn corridor_run(speed_kmh: f64, frames: u64, ghosts: bool, matcher_cfg: MatcherC
             yaw_rate_rps: t.yaw_rate_rps,
         });
         let tracks = tracker.update(k * 100_000_000, &dets, ego).unwrap();
-        if let Some(out) = matcher.process_tracks(k * 100_000_000, &tracks).unwrap() {
+        if let Some(out) = matcher
+            .process_tracks(k * 100_000_000, &tracks, None)
+            .unwrap()
+        {
             let p = out.odometry.pose;
             let e = (p.x - truth.x).hypot(p.y - truth.y);
             sum += e;

@@ -220,7 +220,7 @@ const PADDING_FREE: &[(&str, usize)] = &[
     ("egoradar.Detection.v1", 48),
     ("egoradar.DetectionsHeader.v1", 32),
     ("egoradar.Track.v1", 104),
-    ("egoradar.TracksHeader.v1", 24),
+    ("egoradar.TracksHeader.v2", 40),
     ("egoradar.OdometryStep.v1", 152),
     ("egoradar.OdometryHeader.v1", 24),
     ("egoradar.DescriptorHeader.v1", 32),
@@ -443,7 +443,12 @@ mod tests {
             power_db,
             _reserved
         });
-        assert_tiles!(TracksHeader { stream });
+        assert_tiles!(TracksHeader {
+            stream,
+            turn_rad,
+            turn_support,
+            _reserved
+        });
         assert_tiles!(OdometryStep {
             from_stamp_ns,
             to_stamp_ns,

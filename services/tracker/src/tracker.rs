@@ -110,6 +110,8 @@ pub struct Tracker {
     turn_detections: Vec<Vector2<f64>>,
     turn_scratch: TurnScratch,
     last_turn_rad: f64,
+    /// Tracks that voted for the last estimated turn (0: none estimated).
+    last_turn_support: u32,
 }
 
 impl Tracker {
@@ -128,6 +130,7 @@ impl Tracker {
             turn_detections: Vec::new(),
             turn_scratch: TurnScratch::default(),
             last_turn_rad: 0.0,
+            last_turn_support: 0,
         })
     }
 
@@ -146,7 +149,7 @@ impl Tracker {
         self.turn_detections.extend(self.meas.iter().map(|m| m.z));
         let cfg = &self.cfg.turn_search;
         let max_turn = (cfg.max_yaw_rate_dps.to_radians() * dt).min(std::f64::consts::FRAC_PI_2);
-        let Some((phi, _)) = estimate_turn(
+        let Some((phi, support)) = estimate_turn(
             cfg,
             &self.turn_tracks,
             &self.turn_detections,
@@ -162,6 +165,7 @@ impl Tracker {
         // Doppler ego-velocity: that is the sensor's velocity, which already holds the turn's
         // lever-arm part, so the range-rate update would count it twice.
         self.last_turn_rad = -phi;
+        self.last_turn_support = support;
         stats.turn_estimated = true;
     }
 
@@ -178,6 +182,13 @@ impl Tracker {
     /// counter-clockwise positive), rad.
     pub fn last_turn_rad(&self) -> f64 {
         self.last_turn_rad
+    }
+
+    /// The turn the last update estimated from the tracks (rad, counter-clockwise positive)
+    /// and how many tracks voted for it; `None` when it estimated none (a turn was given, or
+    /// too few tracks agreed).
+    pub fn last_estimated_turn(&self) -> Option<(f64, u32)> {
+        (self.last_turn_support > 0).then_some((self.last_turn_rad, self.last_turn_support))
     }
 
     /// Drop every track (ids keep counting, so a consumer never sees an id reused).
@@ -220,6 +231,7 @@ impl Tracker {
         let mut ego = ego.filter(EgoMotion::is_finite);
         let search_turn = ego.is_none() && self.cfg.ego_rotation && self.cfg.turn_search.enabled;
         self.last_turn_rad = 0.0;
+        self.last_turn_support = 0;
         // Extra uncertainty of the ego velocity, (vx, vy) covariance, when it is estimated.
         let mut ego_cov = None;
         if ego.is_none() && self.cfg.doppler.enabled && self.cfg.doppler.estimate_ego_when_unknown {
