@@ -17,9 +17,11 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use egoradar_matcher::{GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig};
-use egoradar_recorder::{decode_message_body, read_recording_with, RecordedMessage};
-use egoradar_tracker::{Tracker, TrackerConfig};
+use egoradar_matcher::{
+    GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn,
+};
+use egoradar_recorder::{decode_message_body, read_recording_with, ChannelSpec, RecordedMessage};
+use egoradar_tracker::{EstimatedTurn, Tracker, TrackerConfig};
 use egoradar_types::frames::{parse_tum, wrap_angle};
 use egoradar_types::msg::{Detection, RangeAzimuthHeader, Track, FLAG_INVALID};
 use egoradar_types::topics::{
@@ -43,7 +45,7 @@ struct Recorded {
     keypoints: BTreeMap<u64, Vec<Detection>>,
     tracks: BTreeMap<u64, Vec<Track>>,
     /// The tracker's turn of each frame, when it measured one.
-    turns: BTreeMap<u64, f64>,
+    turns: BTreeMap<u64, MeasuredTurn>,
     /// Detections, empty for a frame the DSP flagged (the tracker only predicts then).
     detections: BTreeMap<u64, Vec<Detection>>,
 }
@@ -67,10 +69,24 @@ impl Recorded {
                 }
             }
             t if t == Tracks::NAME && !self.retrack => {
+                // Tracks of another layout (an older recording): re-run the tracker instead.
+                let readable = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
+                    .and_then(|spec| spec.check_readable_as::<Tracks>());
+                if let Err(why) = readable {
+                    eprintln!("recorded tracks not read ({why}): the tracker is re-run");
+                    self.retrack = true;
+                    self.tracks.clear();
+                    self.turns.clear();
+                    return Ok(());
+                }
                 let (h, k) = decode_message_body::<Tracks>(&m.data)?;
                 if !h.stream.is_end_of_stream() {
                     self.tracks.insert(h.stream.stamp_ns, k);
-                    if let Some(turn) = h.measured_turn() {
+                    if let Some((since_stamp_ns, yaw_rad)) = h.measured_turn() {
+                        let turn = MeasuredTurn {
+                            since_stamp_ns,
+                            yaw_rad,
+                        };
                         self.turns.insert(h.stream.stamp_ns, turn);
                     }
                 }
@@ -177,7 +193,7 @@ fn run_icp(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> 
 fn retrack(
     rec: &Recorded,
     overrides: &str,
-) -> Result<(BTreeMap<u64, Vec<Track>>, Vec<Option<f64>>)> {
+) -> Result<(BTreeMap<u64, Vec<Track>>, Vec<Option<EstimatedTurn>>)> {
     fn merge(into: &mut toml::Table, from: toml::Table) {
         for (k, v) in from {
             match (into.get_mut(&k), v) {
@@ -202,12 +218,7 @@ fn retrack(
     let (mut tracks, mut turns) = (BTreeMap::new(), Vec::new());
     for (&stamp, detections) in &rec.detections {
         tracks.insert(stamp, tracker.update(stamp, detections, None)?);
-        turns.push(
-            tracker
-                .last_stats()
-                .turn_estimated
-                .then(|| tracker.last_turn_rad()),
-        );
+        turns.push(tracker.last_estimated_turn());
     }
     Ok((tracks, turns))
 }
@@ -219,7 +230,11 @@ fn ground_truth(dir: &std::path::Path) -> Result<Vec<TumPose>> {
 }
 
 /// The tracker's turn per frame against the true yaw change.
-fn report_turns(dir: &std::path::Path, rec: &Recorded, turns: &[Option<f64>]) -> Result<()> {
+fn report_turns(
+    dir: &std::path::Path,
+    rec: &Recorded,
+    turns: &[Option<EstimatedTurn>],
+) -> Result<()> {
     let gt: BTreeMap<u64, f64> = ground_truth(dir)?
         .into_iter()
         .map(|p| (p.stamp_ns, p.yaw))
@@ -232,7 +247,9 @@ fn report_turns(dir: &std::path::Path, rec: &Recorded, turns: &[Option<f64>]) ->
         let (Some(a), Some(b)) = (gt.get(&w[0]), gt.get(&w[1])) else {
             continue;
         };
-        let Some(turn) = turns[k + 1] else { continue };
+        let Some(turn) = turns[k + 1].map(|t| t.yaw_rad) else {
+            continue;
+        };
         let truth = wrap_angle(b - a);
         let err = wrap_angle(turn - truth);
         let dt = (w[1] - w[0]) as f64 * 1e-9;
@@ -302,7 +319,14 @@ fn main() -> Result<()> {
             .detections
             .keys()
             .zip(&turns)
-            .filter_map(|(&s, t)| Some((s, (*t)?)))
+            .filter_map(|(&stamp, t)| {
+                let t = (*t)?;
+                let turn = MeasuredTurn {
+                    since_stamp_ns: t.since_stamp_ns,
+                    yaw_rad: t.yaw_rad,
+                };
+                Some((stamp, turn))
+            })
             .collect();
         rec.tracks = tracks;
     }

@@ -92,21 +92,34 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 /// Typed reads of raw channels (`/egoradar/<sensor>/<topic>`: the exact bytes of the
 /// `repr(C)` header, then of the elements). Each channel's recorded layout (type names and
 /// sizes in its metadata) is checked against this build's once, as replay does, before any of
-/// its bytes are trusted.
+/// its bytes are trusted; a channel of another layout (a recording from an older build) is
+/// left out of the figure with a warning, the rest is drawn.
 #[derive(Default)]
 struct RawDecoder {
     checked: HashSet<String>,
+    unreadable: HashSet<String>,
 }
 
+/// One decoded message of topic `T`: its header and elements.
+type Decoded<T> = (<T as Topic>::Header, Vec<<T as Topic>::Element>);
+
 impl RawDecoder {
-    fn decode<T: Topic>(&mut self, m: &RecordedMessage) -> Result<(T::Header, Vec<T::Element>)> {
+    fn decode<T: Topic>(&mut self, m: &RecordedMessage) -> Result<Option<Decoded<T>>> {
+        if self.unreadable.contains(&m.topic) {
+            return Ok(None);
+        }
         if !self.checked.contains(&m.topic) {
-            ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
-                .and_then(|rec| rec.check_readable_as::<T>())
+            let spec = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
                 .map_err(|e| anyhow!("{}: {e}", m.topic))?;
+            if let Err(why) = spec.check_readable_as::<T>() {
+                tracing::warn!("{why}: left out of the figure");
+                self.unreadable.insert(m.topic.clone());
+                return Ok(None);
+            }
             self.checked.insert(m.topic.clone());
         }
         decode_message_body::<T>(&m.data)
+            .map(Some)
             .map_err(|e| anyhow!("{} message {}: {e}", m.topic, m.sequence))
     }
 }
@@ -162,7 +175,9 @@ impl Collected {
     ) -> Result<()> {
         match topic {
             GroundTruth::NAME => {
-                let (_, poses) = dec.decode::<GroundTruth>(m)?;
+                let Some((_, poses)) = dec.decode::<GroundTruth>(m)? else {
+                    return Ok(());
+                };
                 for g in poses {
                     let p = TumPose {
                         z: g.z_m,
@@ -172,7 +187,9 @@ impl Collected {
                 }
             }
             Trajectory::NAME => {
-                let (h, poses) = dec.decode::<Trajectory>(m)?;
+                let Some((h, poses)) = dec.decode::<Trajectory>(m)? else {
+                    return Ok(());
+                };
                 let out = if h.frame == FRAME_MAP {
                     &mut self.map
                 } else {
@@ -183,14 +200,18 @@ impl Collected {
                 }
             }
             Odometry::NAME => {
-                let (_, steps) = dec.decode::<Odometry>(m)?;
+                let Some((_, steps)) = dec.decode::<Odometry>(m)? else {
+                    return Ok(());
+                };
                 for s in steps {
                     let p = pose(s.to_stamp_ns, s.x_m, s.y_m, s.yaw_rad);
                     self.steps.insert(s.to_stamp_ns, p);
                 }
             }
             RangeAzimuth::NAME => {
-                let (h, power) = dec.decode::<RangeAzimuth>(m)?;
+                let Some((h, power)) = dec.decode::<RangeAzimuth>(m)? else {
+                    return Ok(());
+                };
                 if h.stream().is_end_of_stream() {
                     return Ok(());
                 }
@@ -216,7 +237,9 @@ impl Collected {
                 }
             }
             Detections::NAME | Keypoints::NAME => {
-                let (h, d) = dec.decode::<Detections>(m)?;
+                let Some((h, d)) = dec.decode::<Detections>(m)? else {
+                    return Ok(());
+                };
                 let s = h.stream();
                 if s.is_end_of_stream() || s.flags & FLAG_INVALID != 0 {
                     return Ok(());
@@ -228,7 +251,9 @@ impl Collected {
                 }
             }
             Tracks::NAME if points == Points::Tracks => {
-                let (h, tracks) = dec.decode::<Tracks>(m)?;
+                let Some((h, tracks)) = dec.decode::<Tracks>(m)? else {
+                    return Ok(());
+                };
                 let s = h.stream();
                 if s.is_end_of_stream() || s.flags & FLAG_INVALID != 0 {
                     return Ok(());
@@ -538,6 +563,11 @@ mod tests {
             ch(&mut rec, Detections::NAME),
             ch(&mut rec, RangeAzimuth::NAME),
         );
+        let mut old_tracks = ChannelSpec::for_topic_name("radar0", Tracks::NAME).unwrap();
+        old_tracks.header_type = "egoradar.TracksHeader.v1".into();
+        old_tracks.header_size = 24;
+        old_tracks.layout_version = 1;
+        let old_tracks_ch = rec.add_channel(&old_tracks).unwrap();
         let pillars = [[3.0, 1.0], [4.0, -1.0]];
         let (n_range, n_az) = (64usize, 61usize);
         for k in 0..frames {
@@ -595,6 +625,19 @@ mod tests {
                 azimuth_step: 2.0f32.to_radians(),
             };
             write::<RangeAzimuth>(&mut rec, ra_ch, &rh, &power);
+            // Tracks as an older build recorded them (a 24-byte v1 header): left out, with
+            // a warning, not a reason to draw nothing.
+            let s = stream(k, 1);
+            let mut header = Vec::new();
+            for v in [s.seq, s.stamp_ns] {
+                header.extend_from_slice(&v.to_ne_bytes());
+            }
+            header.extend_from_slice(&s.flags.to_ne_bytes());
+            header.extend_from_slice(&s.count.to_ne_bytes());
+            let track = [Track::default()];
+            let track = element_bytes::<Tracks>(&track).unwrap();
+            rec.write(old_tracks_ch, k, s.stamp_ns, s.stamp_ns, &header, track)
+                .unwrap();
         }
         rec.finish().unwrap().remove(0)
     }

@@ -226,18 +226,21 @@ pub struct Track {
 #[type_name("egoradar.TracksHeader.v2")]
 pub struct TracksHeader {
     pub stream: StreamHeader,
-    /// The platform's turn since the previous frame as the tracker measured it from its
-    /// tracks before associating (counter-clockwise positive), rad; 0 when it measured none.
+    /// The platform's turn from the frame stamped `turn_since_stamp_ns` to this one, as the
+    /// tracker measured it from its tracks before associating (counter-clockwise positive),
+    /// rad; 0 when it measured none.
     pub turn_rad: f64,
+    pub turn_since_stamp_ns: u64,
     /// Tracks whose bearing change voted for `turn_rad`; 0: no turn was measured.
     pub turn_support: u32,
     pub _reserved: u32,
 }
 
 impl TracksHeader {
-    /// The tracker's measured turn, rad, if it measured one.
-    pub fn measured_turn(&self) -> Option<f64> {
-        (self.turn_support > 0 && self.turn_rad.is_finite()).then_some(self.turn_rad)
+    /// The tracker's measured turn, if it measured one: (since which frame's stamp, rad).
+    pub fn measured_turn(&self) -> Option<(u64, f64)> {
+        (self.turn_support > 0 && self.turn_rad.is_finite())
+            .then_some((self.turn_since_stamp_ns, self.turn_rad))
     }
 }
 

@@ -6,7 +6,7 @@
 use super::RadarConfigWatch;
 use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
-    GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, OdometryOutput,
+    GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn, OdometryOutput,
 };
 use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
 use egoradar_types::frames::{format_tum, tum_line, TumPose};
@@ -161,7 +161,13 @@ fn run_icp(
             if h.stream.is_end_of_stream() {
                 return Ok(());
             }
-            match icp.process_tracks(h.stream.stamp_ns, ts, h.measured_turn()) {
+            let turn = h
+                .measured_turn()
+                .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
+                    since_stamp_ns,
+                    yaw_rad,
+                });
+            match icp.process_tracks(h.stream.stamp_ns, ts, turn) {
                 Ok(step) => out.frame(h.stream.stamp_ns, step.as_ref().map(|s| &s.odometry)),
                 Err(e) => {
                     errors += 1;

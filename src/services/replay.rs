@@ -52,8 +52,8 @@ impl<T: Topic> Replayed for ReplayedTopic<T> {
                 T::header_type_name()
             );
         }
-        // SAFETY: the channel's layout was checked against this build's (type names, sizes,
-        // alignments) before the first message; the types are plain repr(C) data without
+        // SAFETY: the channel's layout was checked against this build's (type names with their
+        // layout versions, sizes) before the first message; the types are plain repr(C) data without
         // padding, and read_unaligned copies out of the unaligned buffer.
         let header: T::Header = unsafe { std::ptr::read_unaligned(data.as_ptr().cast()) };
         let count = (data.len() - h) / e;
@@ -93,15 +93,11 @@ struct MakePublisher<'a> {
     node: &'a Node<ipc::Service>,
     sensor: &'a str,
     pacing: Pacing,
-    recorded: &'a ChannelSpec,
 }
 
 impl TopicVisitor for MakePublisher<'_> {
     type Output = Result<Box<dyn Replayed>>;
     fn visit<T: Topic>(self) -> Self::Output {
-        self.recorded
-            .check_readable_as::<T>()
-            .map_err(anyhow::Error::msg)?;
         // Latched topics (the configuration) overflow safely whatever the pacing.
         let pacing = if T::DELIVERY == Delivery::Latched {
             Pacing::Live
@@ -146,6 +142,7 @@ pub fn replay(
 ) -> Result<ReplayStats> {
     let mut publishers: BTreeMap<String, Box<dyn Replayed>> = BTreeMap::new();
     let mut skipped: BTreeMap<String, String> = BTreeMap::new();
+    let mut unreplayable: std::collections::HashSet<String> = Default::default();
     // The recorder's Foxglove channels are views of the raw ones, for people: not replayed.
     let mut foxglove_views = 0u64;
     let mut stats = ReplayStats::default();
@@ -202,24 +199,41 @@ pub fn replay(
                 &opts.remap,
             );
             let key = format!("{sensor}/{topic}");
+            if unreplayable.contains(&key) {
+                return;
+            }
             if !publishers.contains_key(&key) {
                 let made = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
                     .map_err(|e| anyhow!("{}: {e}", m.topic))
                     .and_then(|spec| {
-                        visit_topic(
-                            &topic,
-                            MakePublisher {
-                                node,
-                                sensor: &sensor,
-                                pacing: ctx.pacing,
-                                recorded: &spec,
-                            },
-                        )
-                        .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
+                        let ours = ChannelSpec::for_topic_name(&sensor, &topic)
+                            .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?;
+                        if let Err(why) = spec.check_same_layout(&ours) {
+                            return Ok(Err(why));
+                        }
+                        let make = MakePublisher {
+                            node,
+                            sensor: &sensor,
+                            pacing: ctx.pacing,
+                        };
+                        visit_topic(&topic, make)
+                            .ok_or_else(|| anyhow!("unknown topic `{topic}`"))?
+                            .map(Ok)
                     });
                 match made {
-                    Ok(p) => {
+                    Ok(Ok(p)) => {
                         publishers.insert(key.clone(), p);
+                    }
+                    // Another layout (a recording from an older build): left out when every
+                    // topic is replayed, refused when it was asked for.
+                    Ok(Err(why)) if opts.topics.is_empty() => {
+                        skipped.insert(m.topic.clone(), why);
+                        unreplayable.insert(key);
+                        return;
+                    }
+                    Ok(Err(why)) => {
+                        failure = Some(anyhow!(why));
+                        return;
                     }
                     Err(e) => {
                         failure = Some(e);

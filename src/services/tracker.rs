@@ -68,8 +68,10 @@ pub fn run(settings: Settings) -> Result<()> {
             let turn = tracker.as_ref().and_then(|t| t.last_estimated_turn());
             tracks.publish_with(h.stream.stamp_ns, out.len(), |th, e| {
                 th.stream.flags = flags;
-                if let Some((rad, support)) = turn {
-                    (th.turn_rad, th.turn_support) = (rad, support);
+                if let Some(t) = turn {
+                    th.turn_rad = t.yaw_rad;
+                    th.turn_since_stamp_ns = t.since_stamp_ns;
+                    th.turn_support = t.support;
                 }
                 e.copy_from_slice(&out);
                 Ok(())

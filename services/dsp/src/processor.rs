@@ -959,7 +959,13 @@ impl Processor {
         // what is left of the unit vector. (R·cos(el)·(cos az, sin az) would pull an elevated
         // scatterer towards boresight by cos(el), more the nearer it comes at a fixed height:
         // a drone's straight flight past shelves then looks like a slow turn.)
-        let (uy, uz) = (az.sin(), elevation.sin());
+        let (mut uy, mut uz) = (az.sin(), elevation.sin());
+        // Noise can put the two measured cosines outside the unit circle (wide azimuth, high
+        // elevation): scale them back onto it, so the point stays at its range.
+        let side = uy.hypot(uz);
+        if side > 1.0 {
+            (uy, uz) = (uy / side, uz / side);
+        }
         let ux = (1.0 - uy * uy - uz * uz).max(0.0).sqrt();
         let (xr, yr, zr) = (range * ux, range * uy, range * uz);
         let mount = &self.radar.mount;

@@ -4,7 +4,7 @@
 //!
 //! `cargo bench -p egoradar-matcher --bench track_icp`
 
-use egoradar_matcher::{IcpOdometry, MatcherConfig, NeighbourSearch};
+use egoradar_matcher::{IcpOdometry, MatcherConfig, MeasuredTurn, NeighbourSearch};
 use egoradar_tracker::{EgoMotion, Tracker, TrackerConfig};
 use egoradar_types::msg::{Detection, Track};
 use egoradar_types::Se2;
@@ -119,7 +119,10 @@ fn run(
         tracker.update_into(stamp, dets, ego, &mut tracks).unwrap();
         let t1 = Instant::now();
         // As the pipeline: the tracker's own turn estimate travels with its tracks.
-        let turn = tracker.last_estimated_turn().map(|(turn, _)| turn);
+        let turn = tracker.last_estimated_turn().map(|t| MeasuredTurn {
+            since_stamp_ns: t.since_stamp_ns,
+            yaw_rad: t.yaw_rad,
+        });
         let out = matcher.process_tracks(stamp, &tracks, turn).unwrap();
         let t2 = Instant::now();
         if let Some(o) = out {

@@ -88,6 +88,16 @@ impl Default for TrackerTurnConfig {
     }
 }
 
+/// The platform's turn measured apart from ICP (by the tracker), from the frame stamped
+/// `since_stamp_ns` to the current one. Used only when that frame is the one ICP matches
+/// from: after a missed frame the turn covers less than the step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasuredTurn {
+    pub since_stamp_ns: u64,
+    /// Counter-clockwise positive, rad.
+    pub yaw_rad: f64,
+}
+
 impl TrackerTurnConfig {
     /// The step's yaw combined with the measured `turn` (rad): the one-dimensional Kalman
     /// update of (dx, dy, dyaw) by a direct measurement of dyaw. `None` when the two disagree
@@ -242,14 +252,13 @@ impl IcpOdometry {
         self.odo.twist()
     }
 
-    /// One frame of tracks, and the platform's turn since the last frame if the tracker
-    /// measured it (rad, counter-clockwise positive). `None` for the first frame (nothing to
-    /// match against yet).
+    /// One frame of tracks, and the platform's turn if the tracker measured it. `None` for the
+    /// first frame (nothing to match against yet).
     pub fn process_tracks(
         &mut self,
         stamp_ns: u64,
         tracks: &[Track],
-        turn: Option<f64>,
+        turn: Option<MeasuredTurn>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
         let mut frame = std::mem::take(&mut self.scratch);
         frame.points.clear();
@@ -298,7 +307,7 @@ impl IcpOdometry {
     fn process_frame(
         &mut self,
         frame: Frame,
-        turn: Option<f64>,
+        turn: Option<MeasuredTurn>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
         let Some(prev) = self.prev.take() else {
             self.prev = Some(frame);
@@ -320,7 +329,13 @@ impl IcpOdometry {
         } else {
             Se2::IDENTITY
         };
-        let turn = turn.filter(|t| self.cfg.tracker_turn.enabled && t.is_finite());
+        let turn = turn
+            .filter(|t| {
+                self.cfg.tracker_turn.enabled
+                    && t.yaw_rad.is_finite()
+                    && t.since_stamp_ns == prev.stamp_ns
+            })
+            .map(|t| t.yaw_rad);
         let platform_step =
             |r: &IcpResult| platform_step_from_point_transform(&r.transform, &r.covariance);
         // A step is taken when ICP converged and, if the tracker measured the turn, agrees

@@ -22,7 +22,8 @@ pub use grid_search::{
 };
 pub use icp::{IcpConfig, IcpResult, IcpStatus, NeighbourSearch, Point, RobustKernel};
 pub use icp_odometry::{
-    Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError, TrackerTurnConfig,
+    Correspondence, IcpOdometry, MatchOutput, MatcherConfig, MatcherError, MeasuredTurn,
+    TrackerTurnConfig,
 };
 pub use keyframe::KeyframeConfig;
 pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};

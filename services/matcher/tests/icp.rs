@@ -3,7 +3,7 @@
 
 use egoradar_matcher::icp::{icp, icp_with_pairs, kabsch, spread_m, svd_rotation};
 use egoradar_matcher::{
-    Correspondence, IcpConfig, IcpOdometry, IcpStatus, MatcherConfig, MatcherError,
+    Correspondence, IcpConfig, IcpOdometry, IcpStatus, MatcherConfig, MatcherError, MeasuredTurn,
     NeighbourSearch, Point, RobustKernel, TrackerTurnConfig,
 };
 use egoradar_types::frames::wrap_angle;
@@ -412,13 +412,20 @@ fn a_step_that_contradicts_the_trackers_turn_is_refused() {
             .collect();
         tracks_of(&pts)
     };
+    // The tracker's turn (degrees) from frame k − 1 to frame k.
+    let turn = |k: u32, deg: f64| {
+        (k > 0).then(|| MeasuredTurn {
+            since_stamp_ns: (k as u64 - 1) * 100_000_000,
+            yaw_rad: deg.to_radians(),
+        })
+    };
     let mut m = IcpOdometry::new(MatcherConfig::default()).unwrap();
     for k in 0..4 {
-        m.process_tracks(k as u64 * 100_000_000, &frame(k), Some(0.0))
+        m.process_tracks(k as u64 * 100_000_000, &frame(k), turn(k, 0.0))
             .unwrap();
     }
     let out = m
-        .process_tracks(400_000_000, &frame(4), Some(0.1f64.to_radians()))
+        .process_tracks(400_000_000, &frame(4), turn(4, 0.1))
         .unwrap()
         .unwrap();
     assert_eq!(out.icp.status, IcpStatus::Ok);
@@ -430,7 +437,7 @@ fn a_step_that_contradicts_the_trackers_turn_is_refused() {
         yaw.to_degrees()
     );
     let out = m
-        .process_tracks(500_000_000, &frame(5), Some(10f64.to_radians()))
+        .process_tracks(500_000_000, &frame(5), turn(5, 10.0))
         .unwrap()
         .unwrap();
     assert_eq!(out.icp.status, IcpStatus::DisagreesWithTurn);

@@ -93,7 +93,12 @@ impl ChannelSpec {
     /// Whether this (recorded) channel's messages read as this build's topic `T`: the same
     /// type names, with their layout versions, and sizes. The error says what differs.
     pub fn check_readable_as<T: Topic>(&self) -> Result<(), String> {
-        let ours = Self::for_topic::<T>("any");
+        self.check_same_layout(&Self::for_topic::<T>("any"))
+    }
+
+    /// Whether this (recorded) channel's messages have the layout of `ours`: the same type
+    /// names, with their layout versions, and sizes. The error says what differs.
+    pub fn check_same_layout(&self, ours: &Self) -> Result<(), String> {
         let layout = |s: &Self| {
             (
                 s.header_type.clone(),
@@ -102,7 +107,7 @@ impl ChannelSpec {
                 s.element_size,
             )
         };
-        if layout(self) == layout(&ours) {
+        if layout(self) == layout(ours) {
             return Ok(());
         }
         Err(format!(
@@ -220,7 +225,7 @@ const PADDING_FREE: &[(&str, usize)] = &[
     ("egoradar.Detection.v1", 48),
     ("egoradar.DetectionsHeader.v1", 32),
     ("egoradar.Track.v1", 104),
-    ("egoradar.TracksHeader.v2", 40),
+    ("egoradar.TracksHeader.v2", 48),
     ("egoradar.OdometryStep.v1", 152),
     ("egoradar.OdometryHeader.v1", 24),
     ("egoradar.DescriptorHeader.v1", 32),
@@ -446,6 +451,7 @@ mod tests {
         assert_tiles!(TracksHeader {
             stream,
             turn_rad,
+            turn_since_stamp_ns,
             turn_support,
             _reserved
         });

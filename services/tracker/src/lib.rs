@@ -30,7 +30,7 @@ pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
 pub use doppler::{estimate_sensor_velocity, DopplerVelocity};
 pub use noise::{detection_noise, DetectionNoise};
 pub use tracker::{
-    doppler_residual, in_field_of_view, measurement_covariance, EgoMotion, FrameStats, Tracker,
-    TrackerError,
+    doppler_residual, in_field_of_view, measurement_covariance, EgoMotion, EstimatedTurn,
+    FrameStats, Tracker, TrackerError,
 };
 pub use turn::{estimate_turn, TurnSearchConfig};

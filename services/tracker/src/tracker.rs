@@ -70,6 +70,17 @@ pub struct FrameStats {
     pub turn_estimated: bool,
 }
 
+/// A frame's turn as the tracker measured it from its tracks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatedTurn {
+    /// Stamp of the frame the turn is from, ns (the turn is up to the latest frame).
+    pub since_stamp_ns: u64,
+    /// The platform's yaw change, counter-clockwise positive, rad.
+    pub yaw_rad: f64,
+    /// Tracks whose bearing change voted for it.
+    pub support: u32,
+}
+
 #[derive(Debug, Clone)]
 struct TrackState {
     id: u32,
@@ -110,8 +121,8 @@ pub struct Tracker {
     turn_detections: Vec<Vector2<f64>>,
     turn_scratch: TurnScratch,
     last_turn_rad: f64,
-    /// Tracks that voted for the last estimated turn (0: none estimated).
-    last_turn_support: u32,
+    /// The turn the last update estimated and reports.
+    last_estimated_turn: Option<EstimatedTurn>,
 }
 
 impl Tracker {
@@ -130,14 +141,14 @@ impl Tracker {
             turn_detections: Vec::new(),
             turn_scratch: TurnScratch::default(),
             last_turn_rad: 0.0,
-            last_turn_support: 0,
+            last_estimated_turn: None,
         })
     }
 
     /// Estimate the frame's turn from the predicted tracks and the screened detections and
     /// rotate the tracks by it. Only tracks seen in the previous frame vote: a coasting one's
     /// prediction has drifted.
-    fn search_turn(&mut self, dt: f64, stats: &mut FrameStats) {
+    fn search_turn(&mut self, since_stamp_ns: u64, dt: f64, stats: &mut FrameStats) {
         self.turn_tracks.clear();
         self.turn_tracks.extend(
             self.tracks
@@ -165,8 +176,16 @@ impl Tracker {
         // Doppler ego-velocity: that is the sensor's velocity, which already holds the turn's
         // lever-arm part, so the range-rate update would count it twice.
         self.last_turn_rad = -phi;
-        self.last_turn_support = support;
         stats.turn_estimated = true;
+        // A turn at the edge of the search may be the edge, not the turn: the tracks are
+        // still turned by it (better than not at all), but it is not reported as measured.
+        if phi.abs() < max_turn - cfg.vote_width_deg.to_radians() {
+            self.last_estimated_turn = Some(EstimatedTurn {
+                since_stamp_ns,
+                yaw_rad: -phi,
+                support,
+            });
+        }
     }
 
     pub fn config(&self) -> &TrackerConfig {
@@ -184,17 +203,17 @@ impl Tracker {
         self.last_turn_rad
     }
 
-    /// The turn the last update estimated from the tracks (rad, counter-clockwise positive)
-    /// and how many tracks voted for it; `None` when it estimated none (a turn was given, or
-    /// too few tracks agreed).
-    pub fn last_estimated_turn(&self) -> Option<(f64, u32)> {
-        (self.last_turn_support > 0).then_some((self.last_turn_rad, self.last_turn_support))
+    /// The turn the last update estimated from the tracks; `None` when it estimated none (a
+    /// turn was given, too few tracks agreed, or the turn reached the edge of the search).
+    pub fn last_estimated_turn(&self) -> Option<EstimatedTurn> {
+        self.last_estimated_turn
     }
 
     /// Drop every track (ids keep counting, so a consumer never sees an id reused).
     pub fn reset(&mut self) {
         self.tracks.clear();
         self.last_stamp_ns = None;
+        self.last_estimated_turn = None;
     }
 
     /// Every live track, tentative ones included, ordered by id.
@@ -231,7 +250,7 @@ impl Tracker {
         let mut ego = ego.filter(EgoMotion::is_finite);
         let search_turn = ego.is_none() && self.cfg.ego_rotation && self.cfg.turn_search.enabled;
         self.last_turn_rad = 0.0;
-        self.last_turn_support = 0;
+        self.last_estimated_turn = None;
         // Extra uncertainty of the ego velocity, (vx, vy) covariance, when it is estimated.
         let mut ego_cov = None;
         if ego.is_none() && self.cfg.doppler.enabled && self.cfg.doppler.estimate_ego_when_unknown {
@@ -248,6 +267,7 @@ impl Tracker {
         }
 
         // Time and prediction.
+        let since_stamp_ns = self.last_stamp_ns.unwrap_or(stamp_ns);
         let dt = match self.last_stamp_ns {
             Some(last) if stamp_ns < last => {
                 return Err(TrackerError::TimeWentBackwards {
@@ -313,7 +333,7 @@ impl Tracker {
         }
 
         if search_turn && dt > 0.0 {
-            self.search_turn(dt, &mut stats);
+            self.search_turn(since_stamp_ns, dt, &mut stats);
         }
 
         // Gating: a cheap bound first (d² ≥ |ν|² / trace S), then the exact test.

@@ -334,6 +334,16 @@ fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
 /// fewest posts confirmed from frame 8 on and the largest error of a confirmed track against
 /// its post.)
 fn turning_run(ego_rotation: bool, given_ego: bool, turn_search: bool) -> (usize, f64) {
+    turning_run_searching(ego_rotation, given_ego, turn_search, 60.0)
+}
+
+/// As [`turning_run`], with the turn searched up to `search_dps`.
+fn turning_run_searching(
+    ego_rotation: bool,
+    given_ego: bool,
+    turn_search: bool,
+    search_dps: f64,
+) -> (usize, f64) {
     let posts = [
         [4.0, 1.0],
         [5.0, -1.5],
@@ -348,6 +358,8 @@ fn turning_run(ego_rotation: bool, given_ego: bool, turn_search: bool) -> (usize
         ..TrackerConfig::default()
     };
     cfg.turn_search.enabled = turn_search;
+    cfg.turn_search.max_yaw_rate_dps = search_dps;
+    let reported = search_dps / 10.0 - cfg.turn_search.vote_width_deg > 2.0;
     let mut tr = Tracker::new(cfg).unwrap();
     let ego = EgoMotion {
         vx_mps: 1.0,
@@ -378,7 +390,20 @@ fn turning_run(ego_rotation: bool, given_ego: bool, turn_search: bool) -> (usize
         if !given_ego && turn_search && k >= 3 {
             // 2° a frame, found from the tracks.
             let turn = tr.last_turn_rad().to_degrees();
-            assert!((turn - 2.0).abs() < 0.05, "frame {k}: turn {turn}°");
+            assert!(
+                !reported || (turn - 2.0).abs() < 0.05,
+                "frame {k}: turn {turn}°"
+            );
+            // Reported for the matcher, since the previous frame, unless it lies at the edge
+            // of the search (where the edge may be what stopped it).
+            match tr.last_estimated_turn() {
+                Some(t) => {
+                    assert!(reported, "frame {k}: a turn at the search's edge reported");
+                    assert_eq!(t.since_stamp_ns, (k - 1) * DT_NS);
+                    assert!((t.yaw_rad.to_degrees() - 2.0).abs() < 0.05);
+                }
+                None => assert!(!reported, "frame {k}: no turn reported"),
+            }
         }
         if k >= 8 {
             fewest = fewest.min(out.len());
@@ -413,6 +438,11 @@ fn tracks_follow_static_points_through_a_turn_when_rotated_by_the_ego_motion() {
 fn without_ego_motion_the_tracker_finds_the_turn_itself() {
     let (kept, err) = turning_run(true, false, true);
     let (kept_blind, err_blind) = turning_run(true, false, false);
+    // Searched up to 25 °/s, the 20 °/s turn lies within a vote width of the edge, where
+    // votes beyond it are cut off (2.3° found): it still turns the tracks, and is not
+    // reported.
+    let (kept_edge, _) = turning_run_searching(true, false, true, 25.0);
+    assert!(kept_edge >= 3);
     eprintln!(
         "turn estimated: {kept} posts, worst {err:.3} m; no turn: {kept_blind} posts, worst {err_blind:.3} m"
     );
