@@ -8,8 +8,8 @@ use crate::icp::{
 };
 use crate::keyframe::{KeyframeChain, KeyframeConfig, KeyframeMeasurement};
 use crate::odometry::{
-    platform_step_from_point_transform, Odometry, OdometryConfig, OdometryOutput, StepEstimate,
-    Twist,
+    platform_step_from_point_transform, positive_finite, Odometry, OdometryConfig, OdometryOutput,
+    StepEstimate, Twist,
 };
 use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
 use egoradar_types::Se2;
@@ -99,6 +99,12 @@ pub struct MeasuredTurn {
 }
 
 impl TrackerTurnConfig {
+    /// The offending field and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        positive_finite("sigma_deg", self.sigma_deg)?;
+        positive_finite("max_disagreement_sigma", self.max_disagreement_sigma)
+    }
+
     /// The step's yaw combined with the measured `turn` (rad): the one-dimensional Kalman
     /// update of (dx, dy, dyaw) by a direct measurement of dyaw. `None` when the two disagree
     /// beyond the gate.
@@ -217,18 +223,9 @@ impl IcpOdometry {
         cfg.keyframe
             .validate()
             .map_err(|(f, r)| MatcherError::Keyframe(f, r))?;
-        let t = &cfg.tracker_turn;
-        for (field, value) in [
-            ("sigma_deg", t.sigma_deg),
-            ("max_disagreement_sigma", t.max_disagreement_sigma),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(MatcherError::TrackerTurn(
-                    field,
-                    format!("must be positive and finite, got {value}"),
-                ));
-            }
-        }
+        cfg.tracker_turn
+            .validate()
+            .map_err(|(f, r)| MatcherError::TrackerTurn(f, r))?;
         let odo = Odometry::new(cfg.odometry.clone());
         Ok(Self {
             cfg,

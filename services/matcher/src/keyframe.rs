@@ -9,7 +9,7 @@
 //! frame, but it does not accumulate); a keyframe match that disagrees with the prediction
 //! beyond a gate is not used and the keyframe is replaced.
 
-use crate::odometry::compose_with_covariance;
+use crate::odometry::{compose_with_covariance, positive_finite};
 use egoradar_types::Se2;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -60,22 +60,8 @@ impl KeyframeConfig {
                 format!("must be in [0, 1], got {}", self.min_shared_fraction),
             ));
         }
-        if !(self.max_disagreement_sigma.is_finite() && self.max_disagreement_sigma > 0.0) {
-            return Err((
-                "max_disagreement_sigma",
-                format!(
-                    "must be positive and finite, got {}",
-                    self.max_disagreement_sigma
-                ),
-            ));
-        }
-        if !(self.max_rotation_deg.is_finite() && self.max_rotation_deg > 0.0) {
-            return Err((
-                "max_rotation_deg",
-                format!("must be positive and finite, got {}", self.max_rotation_deg),
-            ));
-        }
-        Ok(())
+        positive_finite("max_disagreement_sigma", self.max_disagreement_sigma)?;
+        positive_finite("max_rotation_deg", self.max_rotation_deg)
     }
 }
 

@@ -78,21 +78,23 @@ impl Default for OdometryConfig {
 
 impl OdometryConfig {
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        for (field, v) in [
-            (
-                "fallback_velocity_sigma_mps",
-                self.fallback_velocity_sigma_mps,
-            ),
-            (
-                "fallback_yaw_rate_sigma_rps",
-                self.fallback_yaw_rate_sigma_rps,
-            ),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err((field, format!("must be positive and finite, got {v}")));
-            }
-        }
+        positive_finite(
+            "fallback_velocity_sigma_mps",
+            self.fallback_velocity_sigma_mps,
+        )?;
+        positive_finite(
+            "fallback_yaw_rate_sigma_rps",
+            self.fallback_yaw_rate_sigma_rps,
+        )
+    }
+}
+
+/// `v` must be positive and finite; the error names `field` (the matcher's settings checks).
+pub(crate) fn positive_finite(field: &'static str, v: f64) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v > 0.0 {
         Ok(())
+    } else {
+        Err((field, format!("must be positive and finite, got {v}")))
     }
 }
 
