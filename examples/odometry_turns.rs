@@ -20,7 +20,7 @@ use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
     GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn,
 };
-use egoradar_recorder::{decode_message_body, read_recording_with, ChannelSpec, RecordedMessage};
+use egoradar_recorder::{read_recording_with, RecordedMessage, TypedReader};
 use egoradar_tracker::{EstimatedTurn, Tracker, TrackerConfig};
 use egoradar_types::frames::{parse_tum, wrap_angle};
 use egoradar_types::msg::{Detection, RangeAzimuthHeader, Track, FLAG_INVALID};
@@ -37,8 +37,7 @@ const STEP_YAW_OUTLIER: f64 = 1.0 * std::f64::consts::PI / 180.0;
 /// What the recording holds for the odometry, by stamp.
 #[derive(Default)]
 struct Recorded {
-    /// The tracker is re-run: the recorded tracks are not read (they may be of another
-    /// layout).
+    /// The tracker is re-run: asked for, or the recorded tracks are of another layout.
     retrack: bool,
     radar: Option<String>,
     maps: BTreeMap<u64, (RangeAzimuthHeader, Vec<f32>)>,
@@ -51,36 +50,34 @@ struct Recorded {
 }
 
 impl Recorded {
-    fn add(&mut self, m: &RecordedMessage) -> Result<(), String> {
+    /// One message; a topic whose recorded layout is not this build's is left out (for the
+    /// tracks, the tracker is then re-run on the detections).
+    fn add(&mut self, reader: &mut TypedReader, m: &RecordedMessage) -> Result<(), String> {
         let Some((_, topic)) = parse_service_name(m.topic.trim_start_matches('/')) else {
             return Ok(());
         };
         match topic {
             t if t == RangeAzimuth::NAME => {
-                let (h, p) = decode_message_body::<RangeAzimuth>(&m.data)?;
-                if !h.stream.is_end_of_stream() {
-                    self.maps.insert(h.stream.stamp_ns, (h, p));
+                if let Some((h, p)) = reader.decode::<RangeAzimuth>(m)? {
+                    if !h.stream.is_end_of_stream() {
+                        self.maps.insert(h.stream.stamp_ns, (h, p));
+                    }
                 }
             }
             t if t == Keypoints::NAME => {
-                let (h, k) = decode_message_body::<Keypoints>(&m.data)?;
-                if !h.stream.is_end_of_stream() {
-                    self.keypoints.insert(h.stream.stamp_ns, k);
+                if let Some((h, k)) = reader.decode::<Keypoints>(m)? {
+                    if !h.stream.is_end_of_stream() {
+                        self.keypoints.insert(h.stream.stamp_ns, k);
+                    }
                 }
             }
-            t if t == Tracks::NAME && !self.retrack => {
-                // Tracks of another layout (an older recording): re-run the tracker instead.
-                let readable = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
-                    .and_then(|spec| spec.check_readable_as::<Tracks>());
-                if let Err(why) = readable {
-                    eprintln!("recorded tracks not read ({why}): the tracker is re-run");
+            t if t == Tracks::NAME && !self.retrack => match reader.decode::<Tracks>(m)? {
+                None => {
                     self.retrack = true;
                     self.tracks.clear();
                     self.turns.clear();
-                    return Ok(());
                 }
-                let (h, k) = decode_message_body::<Tracks>(&m.data)?;
-                if !h.stream.is_end_of_stream() {
+                Some((h, k)) if !h.stream.is_end_of_stream() => {
                     self.tracks.insert(h.stream.stamp_ns, k);
                     if let Some((since_stamp_ns, yaw_rad)) = h.measured_turn() {
                         let turn = MeasuredTurn {
@@ -90,18 +87,21 @@ impl Recorded {
                         self.turns.insert(h.stream.stamp_ns, turn);
                     }
                 }
-            }
+                Some(_) => {}
+            },
             t if t == Detections::NAME => {
-                let (h, d) = decode_message_body::<Detections>(&m.data)?;
-                if !h.stream.is_end_of_stream() {
-                    let usable = h.stream.flags & FLAG_INVALID == 0;
-                    self.detections
-                        .insert(h.stream.stamp_ns, if usable { d } else { Vec::new() });
+                if let Some((h, d)) = reader.decode::<Detections>(m)? {
+                    if !h.stream.is_end_of_stream() {
+                        let usable = h.stream.flags & FLAG_INVALID == 0;
+                        self.detections
+                            .insert(h.stream.stamp_ns, if usable { d } else { Vec::new() });
+                    }
                 }
             }
             t if t == RadarConfigTopic::NAME && self.radar.is_none() => {
-                let (_, text) = decode_message_body::<RadarConfigTopic>(&m.data)?;
-                self.radar = Some(String::from_utf8_lossy(&text).into_owned());
+                if let Some((_, text)) = reader.decode::<RadarConfigTopic>(m)? {
+                    self.radar = Some(String::from_utf8_lossy(&text).into_owned());
+                }
             }
             _ => {}
         }
@@ -296,9 +296,10 @@ fn main() -> Result<()> {
     };
     let mut failure = None;
     let recording = dir.join("recording.mcap");
+    let mut reader = TypedReader::default();
     let report = read_recording_with(&recording, |m| {
-        if let Err(e) = rec.add(&m) {
-            failure.get_or_insert(format!("{} message {}: {e}", m.topic, m.sequence));
+        if let Err(e) = rec.add(&mut reader, &m) {
+            failure.get_or_insert(e);
         }
     })?;
     if let Some(f) = failure {

@@ -8,14 +8,14 @@ use egoradar_eval::recording_plot::{
     select_frame, AzimuthGrid, EstimateFrame, RadarPoint, RangeAzimuthFrame, RangeAzimuthMap, Scan,
 };
 use egoradar_eval::{plot_recording, RecordingData, RecordingPlotOptions, TextMode};
-use egoradar_recorder::{decode_message_body, read_recording_with, ChannelSpec, RecordedMessage};
+use egoradar_recorder::{read_recording_with, Decoded, RecordedMessage, TypedReader};
 use egoradar_types::msg::{HasStream, FLAG_INVALID, FRAME_MAP, TRACK_CONFIRMED};
 use egoradar_types::topics::{
     parse_service_name, Detections, GroundTruth, Keypoints, Odometry, RangeAzimuth, Topic, Tracks,
     Trajectory,
 };
 use egoradar_types::TumPose;
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 /// Which points are mapped into the world.
@@ -89,38 +89,14 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((n(w)?, n(h)?))
 }
 
-/// Typed reads of raw channels (`/egoradar/<sensor>/<topic>`: the exact bytes of the
-/// `repr(C)` header, then of the elements). Each channel's recorded layout (type names and
-/// sizes in its metadata) is checked against this build's once, as replay does, before any of
-/// its bytes are trusted; a channel of another layout (a recording from an older build) is
-/// left out of the figure with a warning, the rest is drawn.
+/// Typed reads of the raw channels: a channel of another layout (a recording from an older
+/// build) is left out of the figure with a warning, the rest is drawn.
 #[derive(Default)]
-struct RawDecoder {
-    checked: HashSet<String>,
-    unreadable: HashSet<String>,
-}
-
-/// One decoded message of topic `T`: its header and elements.
-type Decoded<T> = (<T as Topic>::Header, Vec<<T as Topic>::Element>);
+struct RawDecoder(TypedReader);
 
 impl RawDecoder {
     fn decode<T: Topic>(&mut self, m: &RecordedMessage) -> Result<Option<Decoded<T>>> {
-        if self.unreadable.contains(&m.topic) {
-            return Ok(None);
-        }
-        if !self.checked.contains(&m.topic) {
-            let spec = ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
-                .map_err(|e| anyhow!("{}: {e}", m.topic))?;
-            if let Err(why) = spec.check_readable_as::<T>() {
-                tracing::warn!("{why}: left out of the figure");
-                self.unreadable.insert(m.topic.clone());
-                return Ok(None);
-            }
-            self.checked.insert(m.topic.clone());
-        }
-        decode_message_body::<T>(&m.data)
-            .map(Some)
-            .map_err(|e| anyhow!("{} message {}: {e}", m.topic, m.sequence))
+        self.0.decode::<T>(m).map_err(anyhow::Error::msg)
     }
 }
 
@@ -506,7 +482,7 @@ pub fn plot(args: &PlotArgs) -> Result<()> {
 mod tests {
     use super::*;
     use clap::Parser;
-    use egoradar_recorder::{element_bytes, header_bytes, Recorder, RecorderConfig};
+    use egoradar_recorder::{element_bytes, header_bytes, ChannelSpec, Recorder, RecorderConfig};
     use egoradar_types::msg::*;
     use std::path::Path;
 

@@ -33,8 +33,8 @@ pub use channel::{
 pub use config::{Compression, RecorderConfig};
 pub use error::RecorderError;
 pub use reader::{
-    count_by_topic, read_recording, read_recording_with, read_recording_with_progress, ReadReport,
-    RecordedMessage,
+    count_by_topic, read_recording, read_recording_with, read_recording_with_progress, Decoded,
+    ReadReport, RecordedMessage, TypedReader,
 };
 pub use thread::RecorderThread;
 pub use writer::{ChannelId, Recorder, RecorderStats, FILE_METADATA_NAME, RUN_METADATA_NAME};

@@ -362,3 +362,44 @@ fn read_full(file: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
     }
     Ok(n)
 }
+
+/// One decoded message of topic `T`: its header and elements.
+pub type Decoded<T> = (
+    <T as egoradar_types::topics::Topic>::Header,
+    Vec<<T as egoradar_types::topics::Topic>::Element>,
+);
+
+/// Typed reads of raw channels (`/egoradar/<sensor>/<topic>`: the exact bytes of the
+/// `repr(C)` header, then of the elements). Each channel's recorded layout (type names and
+/// sizes in its metadata) is checked against this build's once, before any of its bytes are
+/// trusted; a channel of another layout (a recording from an older build) is left out with a
+/// warning: its messages read as `None`.
+#[derive(Debug, Default)]
+pub struct TypedReader {
+    checked: std::collections::HashSet<String>,
+    unreadable: std::collections::HashSet<String>,
+}
+
+impl TypedReader {
+    pub fn decode<T: egoradar_types::topics::Topic>(
+        &mut self,
+        m: &RecordedMessage,
+    ) -> Result<Option<Decoded<T>>, String> {
+        if self.unreadable.contains(&m.topic) {
+            return Ok(None);
+        }
+        if !self.checked.contains(&m.topic) {
+            let spec = crate::ChannelSpec::from_channel_metadata(&m.topic, &m.channel_metadata)
+                .map_err(|e| format!("{}: {e}", m.topic))?;
+            if let Err(why) = spec.check_readable_as::<T>() {
+                tracing::warn!("{why}: left out");
+                self.unreadable.insert(m.topic.clone());
+                return Ok(None);
+            }
+            self.checked.insert(m.topic.clone());
+        }
+        crate::decode_message_body::<T>(&m.data)
+            .map(Some)
+            .map_err(|e| format!("{} message {}: {e}", m.topic, m.sequence))
+    }
+}
