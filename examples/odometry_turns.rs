@@ -194,26 +194,14 @@ fn retrack(
     rec: &Recorded,
     overrides: &str,
 ) -> Result<(BTreeMap<u64, Vec<Track>>, Vec<Option<EstimatedTurn>>)> {
-    fn merge(into: &mut toml::Table, from: toml::Table) {
-        for (k, v) in from {
-            match (into.get_mut(&k), v) {
-                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-                (_, v) => {
-                    into.insert(k, v);
-                }
-            }
-        }
-    }
     let radar = rec
         .radar
         .as_deref()
         .context("the recording has no radar configuration")?;
     let mut table =
         toml::Table::try_from(TrackerConfig::from_radar(&RadarConfig::from_toml(radar)?))?;
-    merge(
-        &mut table,
-        toml::from_str(overrides).context("tracker settings")?,
-    );
+    let overrides: toml::Table = toml::from_str(overrides).context("tracker settings")?;
+    egoradar_types::config::merge_toml(&mut table, &overrides);
     let mut tracker = Tracker::new(table.try_into().context("tracker settings")?)?;
     let (mut tracks, mut turns) = (BTreeMap::new(), Vec::new());
     for (&stamp, detections) in &rec.detections {

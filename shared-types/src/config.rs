@@ -440,9 +440,31 @@ impl RadarConfig {
     }
 }
 
+/// Lay the values of `from` over `into`: nested tables merge key by key, any other value
+/// replaces (a launch section's overrides over a service's defaults).
+pub fn merge_toml(into: &mut toml::Table, from: &toml::Table) {
+    for (k, v) in from {
+        match (into.get_mut(k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge_toml(a, b),
+            _ => {
+                into.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn overrides_merge_into_nested_tables_and_replace_the_rest() {
+        let mut base: toml::Table = "a = 1\n[t]\nx = 1\ny = 2\n[u]\nz = 3".parse().unwrap();
+        let over: toml::Table = "a = 5\nu = 7\n[t]\ny = 9".parse().unwrap();
+        merge_toml(&mut base, &over);
+        let want: toml::Table = "a = 5\nu = 7\n[t]\nx = 1\ny = 9".parse().unwrap();
+        assert_eq!(base, want);
+    }
 
     #[test]
     fn wheelchair_preset_matches_seed_000_table_1() {

@@ -74,18 +74,8 @@ pub fn overlay<T: serde::Serialize + serde::de::DeserializeOwned>(
     base: &T,
     overrides: &toml::Table,
 ) -> Result<T> {
-    fn merge(into: &mut toml::Table, from: &toml::Table) {
-        for (k, v) in from {
-            match (into.get_mut(k), v) {
-                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-                _ => {
-                    into.insert(k.clone(), v.clone());
-                }
-            }
-        }
-    }
     let mut table = toml::Table::try_from(base).context("serialising defaults")?;
-    merge(&mut table, overrides);
+    egoradar_types::config::merge_toml(&mut table, overrides);
     Ok(table.try_into()?)
 }
 
