@@ -2,7 +2,8 @@
 //! decodes each chunk whole and keeps its messages only if the whole chunk is sound, so a
 //! recording cut off by a SIGKILL reads up to its last complete chunk. Damage inside an
 //! intact record frame (a bad chunk CRC) skips that chunk; damage to the framing itself
-//! stops the read there. Memory is bounded by the largest record, never by the file.
+//! stops the read there. Memory is bounded by the largest record, never by the file: every
+//! length a record declares is checked against the bytes it holds before it is parsed.
 
 use crate::RecorderError;
 use mcap::records::{ChunkHeader, Record};
@@ -137,11 +138,12 @@ impl State {
     }
 }
 
-/// Decode a chunk whole; `Err` if any part of it is unsound. The chunk is decompressed and
-/// its CRC checked before any record length inside it is trusted (the mcap crate's
-/// `ChunkReader` sizes buffers from those lengths first, so a flipped bit could ask for
-/// exabytes).
-fn decode_chunk(header: &ChunkHeader, data: &[u8]) -> Result<Vec<Record<'static>>, String> {
+/// Decode a chunk whole: its records' bytes, each of which parses; `Err` if any part of it
+/// is unsound. The chunk is decompressed and its CRC checked before any record length inside
+/// it is trusted (the mcap crate's `ChunkReader` sizes buffers from those lengths first, so a
+/// flipped bit could ask for exabytes). Its records are parsed here to check them and again
+/// by the caller to apply them, not kept: a parsed 9-byte record takes over 100 bytes.
+fn decode_chunk<'a>(header: &ChunkHeader, data: &'a [u8]) -> Result<Cow<'a, [u8]>, String> {
     let size = header.uncompressed_size;
     if size > MAX_CHUNK_UNCOMPRESSED {
         return Err(format!("implausible uncompressed size {size}"));
@@ -173,35 +175,186 @@ fn decode_chunk(header: &ChunkHeader, data: &[u8]) -> Result<Vec<Record<'static>
             ));
         }
     }
-    let mut records = Vec::new();
-    let mut rest: &[u8] = &plain;
-    while !rest.is_empty() {
-        if rest.len() < 9 {
-            return Err("chunk ends inside a record header".into());
-        }
-        let opcode = rest[0];
-        let mut len_bytes = [0u8; 8];
-        len_bytes.copy_from_slice(&rest[1..9]);
-        let len = u64::from_le_bytes(len_bytes);
-        let body_len = usize::try_from(len)
-            .ok()
-            .filter(|&l| l <= rest.len() - 9)
-            .ok_or_else(|| format!("record length {len} runs past the chunk"))?;
-        let body = &rest[9..9 + body_len];
-        let record = mcap::parse_record(opcode, body).map_err(|e| e.to_string())?;
-        records.push(record.into_owned());
-        rest = &rest[9 + body_len..];
+    for record in chunk_records(&plain) {
+        record?;
     }
-    Ok(records)
+    Ok(plain)
 }
 
-/// Decompress at most `size` bytes (one more is read to notice a longer stream).
+/// The records of a decompressed chunk, in order; the first unsound one ends them.
+fn chunk_records(mut rest: &[u8]) -> impl Iterator<Item = Result<Record<'_>, String>> {
+    std::iter::from_fn(move || {
+        if rest.is_empty() {
+            return None;
+        }
+        let record = next_record(&mut rest);
+        if record.is_err() {
+            rest = &[];
+        }
+        Some(record)
+    })
+}
+
+fn next_record<'a>(rest: &mut &'a [u8]) -> Result<Record<'a>, String> {
+    if rest.len() < 9 {
+        return Err("chunk ends inside a record header".into());
+    }
+    let opcode = rest[0];
+    let mut len_bytes = [0u8; 8];
+    len_bytes.copy_from_slice(&rest[1..9]);
+    let len = u64::from_le_bytes(len_bytes);
+    let body_len = usize::try_from(len)
+        .ok()
+        .filter(|&l| l <= rest.len() - 9)
+        .ok_or_else(|| format!("record length {len} runs past the chunk"))?;
+    let body = &rest[9..9 + body_len];
+    *rest = &rest[9 + body_len..];
+    parse_record(opcode, body)
+}
+
+/// `mcap::parse_record`, once every length the record declares is known to fit in it: the
+/// crate reserves a string's declared length before it reads the bytes, so a 30-byte file
+/// whose header says its profile is 4 GiB long would otherwise ask for 4 GiB.
+fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
+    check_lengths(opcode, body)?;
+    mcap::parse_record(opcode, body).map_err(|e| e.to_string())
+}
+
+/// Walk the fields of a record body (the layouts of the MCAP spec) and check that each
+/// length-prefixed string, byte array and map fits in what is left of it. Records of fixed
+/// size, messages (their data is the rest of the body) and unknown opcodes declare none.
+fn check_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
+    use mcap::records::op;
+    let mut f = Fields(body);
+    match opcode {
+        op::HEADER => {
+            f.string("profile")?;
+            f.string("library")?;
+        }
+        op::SCHEMA => {
+            f.fixed(2, "id")?;
+            f.string("name")?;
+            f.string("encoding")?;
+            f.prefixed("data")?;
+        }
+        op::CHANNEL => {
+            f.fixed(2 + 2, "ids")?;
+            f.string("topic")?;
+            f.string("message encoding")?;
+            f.string_map("metadata")?;
+        }
+        op::CHUNK => {
+            f.fixed(8 + 8 + 8 + 4, "times, size and CRC")?;
+            f.string("compression")?;
+            f.prefixed_u64("records")?;
+        }
+        op::MESSAGE_INDEX => {
+            f.fixed(2, "channel id")?;
+            f.prefixed("records")?;
+        }
+        op::CHUNK_INDEX => {
+            f.fixed(8 * 4, "times and offsets")?;
+            f.prefixed("message index offsets")?;
+            f.fixed(8, "message index length")?;
+            f.string("compression")?;
+        }
+        op::ATTACHMENT => {
+            f.fixed(8 + 8, "times")?;
+            f.string("name")?;
+            f.string("media type")?;
+            f.prefixed_u64("data")?;
+            f.fixed(4, "CRC")?;
+        }
+        op::ATTACHMENT_INDEX => {
+            f.fixed(8 * 5, "offsets, times and size")?;
+            f.string("name")?;
+            f.string("media type")?;
+        }
+        op::STATISTICS => {
+            f.fixed(8 + 2 + 4 * 4 + 8 + 8, "counts and times")?;
+            f.prefixed("channel message counts")?;
+        }
+        op::METADATA => {
+            f.string("name")?;
+            f.string_map("metadata")?;
+        }
+        op::METADATA_INDEX => {
+            f.fixed(8 + 8, "offset and length")?;
+            f.string("name")?;
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// What is left of a record body, consumed field by field.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn fixed(&mut self, len: usize, what: &str) -> Result<&'a [u8], String> {
+        if len > self.0.len() {
+            return Err(format!(
+                "{what}: {len} bytes needed, {} left in the record",
+                self.0.len()
+            ));
+        }
+        let (field, rest) = self.0.split_at(len);
+        self.0 = rest;
+        Ok(field)
+    }
+
+    /// A u32 length, then that many bytes.
+    fn prefixed(&mut self, what: &str) -> Result<&'a [u8], String> {
+        let len = u32::from_le_bytes(self.fixed(4, what)?.try_into().unwrap());
+        self.fixed(len as usize, what)
+    }
+
+    /// A u64 length, then that many bytes.
+    fn prefixed_u64(&mut self, what: &str) -> Result<&'a [u8], String> {
+        let len = u64::from_le_bytes(self.fixed(8, what)?.try_into().unwrap());
+        self.fixed(usize::try_from(len).unwrap_or(usize::MAX), what)
+    }
+
+    fn string(&mut self, what: &str) -> Result<(), String> {
+        self.prefixed(what).map(|_| ())
+    }
+
+    /// A u32 byte length, then key and value strings that fill exactly that many bytes.
+    fn string_map(&mut self, what: &str) -> Result<(), String> {
+        let mut map = Fields(self.prefixed(what)?);
+        while !map.0.is_empty() {
+            map.string(what)?;
+            map.string(what)?;
+        }
+        Ok(())
+    }
+}
+
+/// Decompress at most `size` bytes (one more is read to notice a longer stream). The buffer
+/// grows with what the stream holds, never past `size + 1` bytes (`read_to_end` would double
+/// it: 2 GiB for 33 kB of zstd that holds a 1 GiB chunk).
 fn inflate(decoder: impl Read, size: u64) -> Result<Vec<u8>, String> {
+    let limit = usize::try_from(size + 1).map_err(|_| format!("implausible size {size}"))?;
+    let mut decoder = decoder.take(limit as u64);
     let mut out = Vec::new();
-    decoder
-        .take(size + 1)
-        .read_to_end(&mut out)
-        .map_err(|e| format!("decompression failed: {e}"))?;
+    let mut filled = 0;
+    loop {
+        if filled == out.len() {
+            let grow = filled.max(64 << 10).min(limit - filled);
+            if grow == 0 {
+                break;
+            }
+            out.reserve_exact(grow);
+            out.resize(filled + grow, 0);
+        }
+        match decoder.read(&mut out[filled..]) {
+            Ok(0) => break,
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(format!("decompression failed: {e}")),
+        }
+    }
+    out.truncate(filled);
     Ok(out)
 }
 
@@ -298,7 +451,7 @@ pub fn read_recording_with_progress(
                 let at = sound;
                 sound += 9 + data.len() as u64;
                 on_progress(sound, file_len);
-                let record = match mcap::parse_record(opcode, data) {
+                let record = match parse_record(opcode, data) {
                     Ok(r) => r,
                     Err(e) if !seen_header => {
                         return Err(RecorderError::NotMcap {
@@ -328,8 +481,8 @@ pub fn read_recording_with_progress(
                 }
                 match record {
                     Record::Chunk { header, data } => match decode_chunk(&header, &data) {
-                        Ok(records) => {
-                            for r in records {
+                        Ok(plain) => {
+                            for r in chunk_records(&plain).flatten() {
                                 state.apply(r, &mut report, &mut on_message);
                             }
                         }

@@ -561,6 +561,182 @@ fn damaged_and_foreign_files_give_errors_not_panics() {
     assert!(skipped_some, "a flipped chunk byte is caught by its CRC");
 }
 
+/// One MCAP record: opcode, u64 length, body.
+fn mcap_record(opcode: u8, body: &[u8]) -> Vec<u8> {
+    let mut r = vec![opcode];
+    r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    r.extend_from_slice(body);
+    r
+}
+
+/// An MCAP string: u32 length, bytes.
+fn mcap_string(s: &str) -> Vec<u8> {
+    let mut b = (s.len() as u32).to_le_bytes().to_vec();
+    b.extend_from_slice(s.as_bytes());
+    b
+}
+
+/// The 30-byte file of the fuzzer's finding: the magic, then a header record whose profile
+/// string says it is 0xFFFFFFAB bytes long (the mcap crate reserved that much, 4 GiB, before
+/// it found the bytes missing).
+fn header_claiming_4_gib() -> Vec<u8> {
+    let mut body = 0xFFFF_FFABu32.to_le_bytes().to_vec();
+    body.extend_from_slice(b"egoradar\0");
+    let mut file = mcap::MAGIC.to_vec();
+    file.extend(mcap_record(mcap::records::op::HEADER, &body));
+    assert_eq!(file.len(), 30);
+    file
+}
+
+#[test]
+fn declared_lengths_past_their_record_are_refused_before_parsing() {
+    use mcap::records::op;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("x.mcap");
+
+    std::fs::write(&p, header_claiming_4_gib()).unwrap();
+    let err = read_recording(&p).unwrap_err();
+    assert!(matches!(err, RecorderError::NotMcap { .. }), "{err}");
+    assert!(
+        err.to_string().contains("profile: 4294967211 bytes needed"),
+        "{err}"
+    );
+
+    let mut header = mcap_string("");
+    header.extend(mcap_string("test"));
+    let with_header = |records: &[Vec<u8>]| {
+        let mut file = mcap::MAGIC.to_vec();
+        file.extend(mcap_record(op::HEADER, &header));
+        for r in records {
+            file.extend_from_slice(r);
+        }
+        file
+    };
+
+    // A channel whose metadata value claims more than the record holds: left out.
+    let mut channel = [1u16.to_le_bytes(), 0u16.to_le_bytes()].concat();
+    channel.extend(mcap_string("/t"));
+    channel.extend(mcap_string("egoradar-raw"));
+    let mut map = mcap_string("k");
+    map.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+    channel.extend((map.len() as u32).to_le_bytes());
+    channel.extend(map);
+    let mut message = [1u16.to_le_bytes().as_slice(), &0u32.to_le_bytes()].concat();
+    message.extend_from_slice(&[0; 16]);
+    message.extend_from_slice(b"payload");
+    std::fs::write(
+        &p,
+        with_header(&[
+            mcap_record(op::CHANNEL, &channel),
+            mcap_record(op::MESSAGE, &message),
+        ]),
+    )
+    .unwrap();
+    let rep = read_recording(&p).unwrap();
+    assert!(rep.messages.is_empty() && !rep.complete);
+    assert_eq!(rep.orphan_messages, 1);
+
+    // An attachment that ends right after its data length (the crate's slice of its data and
+    // CRC would start past its end): left out, no panic.
+    let mut attachment = vec![0u8; 16];
+    attachment.extend(mcap_string("a"));
+    attachment.extend(mcap_string("b"));
+    attachment.extend_from_slice(&0u64.to_le_bytes());
+    std::fs::write(&p, with_header(&[mcap_record(op::ATTACHMENT, &attachment)])).unwrap();
+    let rep = read_recording(&p).unwrap();
+    assert!(rep.messages.is_empty() && !rep.complete);
+
+    // A sound chunk frame whose schema inside claims a 4 GiB name: the chunk is skipped.
+    let mut schema = 1u16.to_le_bytes().to_vec();
+    schema.extend_from_slice(&0xFFFF_FF00u32.to_le_bytes());
+    let records = mcap_record(op::SCHEMA, &schema);
+    let mut chunk = [0u64.to_le_bytes(), 0u64.to_le_bytes()].concat();
+    chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // no CRC
+    chunk.extend(mcap_string(""));
+    chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+    chunk.extend(records);
+    std::fs::write(&p, with_header(&[mcap_record(op::CHUNK, &chunk)])).unwrap();
+    let rep = read_recording(&p).unwrap();
+    assert_eq!(rep.skipped_chunks.len(), 1, "{:?}", rep.skipped_chunks);
+    assert!(
+        rep.skipped_chunks[0]
+            .1
+            .contains("name: 4294967040 bytes needed"),
+        "{:?}",
+        rep.skipped_chunks
+    );
+}
+
+/// 33 kB: a zstd chunk of 1 GiB, the most the reader decompresses: a record of opcode 0
+/// with a one-byte body, then 119 million empty ones (zeros).
+fn chunk_of_1_gib_zeros() -> Vec<u8> {
+    use std::io::Write;
+    let size = 1u64 << 30;
+    let mut z = zstd::stream::write::Encoder::new(Vec::new(), 1).unwrap();
+    let mut piece = vec![0u8; 1 << 20];
+    piece[..10].copy_from_slice(&mcap_record(0, &[0]));
+    for _ in 0..size / piece.len() as u64 {
+        z.write_all(&piece).unwrap();
+        piece[..10].fill(0);
+    }
+    let z = z.finish().unwrap();
+    let mut chunk = [0u64.to_le_bytes(), 0u64.to_le_bytes(), size.to_le_bytes()].concat();
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // no CRC
+    chunk.extend(mcap_string("zstd"));
+    chunk.extend_from_slice(&(z.len() as u64).to_le_bytes());
+    chunk.extend(z);
+    let mut header = mcap_string("");
+    header.extend(mcap_string("test"));
+    let mut file = mcap::MAGIC.to_vec();
+    file.extend(mcap_record(mcap::records::op::HEADER, &header));
+    file.extend(mcap_record(mcap::records::op::CHUNK, &chunk));
+    file
+}
+
+/// Under a 2 GB address-space limit (`ulimit -v 2000000`) hostile files read as they do
+/// without one: the 30-byte header claiming 4 GiB gives its clear error, and the chunk of
+/// 1 GiB zeros reads in about 1 GiB (its decompressed buffer does not double to 2 GiB, its
+/// records are not all kept parsed). The test runs itself again in a child shell with the limit.
+#[test]
+fn hostile_files_read_under_a_2_gb_memory_limit() {
+    const CHILD_DIR: &str = "EGORADAR_RECORDER_TEST_UNDER_ULIMIT";
+    if let Some(dir) = std::env::var_os(CHILD_DIR) {
+        let dir = Path::new(&dir);
+        let err = read_recording(&dir.join("header.mcap")).unwrap_err();
+        println!("header: {err}");
+        let rep = read_recording(&dir.join("zeros.mcap")).unwrap();
+        println!(
+            "zeros: {} messages, {} chunks skipped",
+            rep.messages.len(),
+            rep.skipped_chunks.len()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("header.mcap"), header_claiming_4_gib()).unwrap();
+    std::fs::write(dir.path().join("zeros.mcap"), chunk_of_1_gib_zeros()).unwrap();
+    let name = "hostile_files_read_under_a_2_gb_memory_limit";
+    let out = std::process::Command::new("sh")
+        .args(["-c", "ulimit -v 2000000 && exec \"$@\"", "sh"])
+        .arg(std::env::current_exe().unwrap())
+        .args([name, "--exact", "--nocapture", "--test-threads=1"])
+        .env(CHILD_DIR, dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{}\n{stdout}\n{stderr}", out.status);
+    assert!(
+        stdout.contains("header: ") && stdout.contains("not an MCAP file"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("zeros: 0 messages, 0 chunks skipped"),
+        "{stdout}"
+    );
+}
+
 #[test]
 fn bad_messages_and_channels_are_refused() {
     let dir = tempfile::tempdir().unwrap();
