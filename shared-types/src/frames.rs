@@ -90,6 +90,35 @@ pub fn format_tum(poses: &[TumPose]) -> String {
     out
 }
 
+/// A TUM file written pose by pose as a run goes, each line flushed so a crash loses none.
+/// A restarted writer appends to what its earlier instance wrote (`append`); a new file
+/// starts with the header line.
+pub struct TumFile(std::io::BufWriter<std::fs::File>);
+
+impl TumFile {
+    pub fn open(path: &std::path::Path, append: bool) -> std::io::Result<Self> {
+        use std::io::Write;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(append)
+            .write(true)
+            .truncate(!append)
+            .open(path)?;
+        let fresh = file.metadata()?.len() == 0;
+        let mut out = std::io::BufWriter::new(file);
+        if fresh {
+            out.write_all(format_tum(&[]).as_bytes())?;
+        }
+        Ok(Self(out))
+    }
+
+    pub fn write(&mut self, pose: &TumPose) -> std::io::Result<()> {
+        use std::io::Write;
+        self.0.write_all(tum_line(pose).as_bytes())?;
+        self.0.flush()
+    }
+}
+
 /// An error reading a TUM file, with its line number.
 #[derive(Debug, thiserror::Error)]
 #[error("TUM line {line}: {reason}")]

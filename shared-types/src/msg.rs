@@ -16,6 +16,9 @@ pub const FLAG_SATURATED: u32 = 1 << 3;
 pub const FLAG_NON_FINITE: u32 = 1 << 4;
 /// Header flag: the value is a fallback (e.g. constant velocity), not a measurement.
 pub const FLAG_FALLBACK: u32 = 1 << 5;
+/// Header flag: frames before this one are missing (a process of the pipeline restarted or
+/// stalled); the value spans the gap.
+pub const FLAG_GAP: u32 = 1 << 6;
 
 /// Names of the header flags, for logs and `topics echo`.
 pub fn flag_names(flags: u32) -> Vec<&'static str> {
@@ -26,6 +29,7 @@ pub fn flag_names(flags: u32) -> Vec<&'static str> {
         (FLAG_SATURATED, "saturated"),
         (FLAG_NON_FINITE, "non_finite"),
         (FLAG_FALLBACK, "fallback"),
+        (FLAG_GAP, "gap"),
     ]
     .into_iter()
     .filter(|(bit, _)| flags & bit != 0)

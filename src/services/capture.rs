@@ -1,24 +1,25 @@
 //! capture: renders (simulator), reads (DCA1000 `.bin`, MCAP replay) or receives (the
 //! DCA1000's raw UDP stream) raw ADC cubes and publishes them in place in shared memory,
-//! with the radar configuration (latched) and the ground truth when there is one.
+//! with the radar configuration (latched) and the ground truth when there is one. The file,
+//! UDP and simulator sources share one publish loop ([`publish_frames`]), which checkpoints
+//! the next frame so that a restarted capture resumes where it stopped.
 
 use super::replay::{replay, ReplayOptions};
 use super::take_string;
 use anyhow::{bail, Context, Result};
 use egoradar_capture::dca1000::{open_capture, BinLayout, CaptureOptions};
-use egoradar_capture::dca1000_udp::{
-    Dca1000UdpReceiver, Frame, Stats as UdpStats, UdpReceiverConfig, MAX_PAYLOAD,
+use egoradar_capture::dca1000_udp::{Dca1000UdpReceiver, UdpReceiverConfig, MAX_PAYLOAD};
+use egoradar_capture::source::{
+    FileSource, FrameSource, Next, Resumed, SimulatorSource, UdpSource, UdpSourceConfig,
 };
 use egoradar_capture::ti_cfg::{load_cfg, CfgOptions, Device};
 use egoradar_capture::{SimulationConfig, Simulator};
-use egoradar_node::{Counters, HealthReporter, Pacing, ProcessContext, TopicPublisher};
-use egoradar_types::frames::{format_tum, tum_line, TumPose};
-use egoradar_types::msg::{ComplexI16, CubeHeader, GroundTruthPose, StreamHeader};
-use egoradar_types::msg::{FLAG_SATURATED, SAMPLE_FORMAT_COMPLEX, SAMPLE_FORMAT_REAL};
+use egoradar_node::{Checkpoint, Counters, HealthReporter, Pacing, ProcessContext, TopicPublisher};
+use egoradar_types::frames::{TumFile, TumPose};
+use egoradar_types::msg::{CubeHeader, StreamHeader};
 use egoradar_types::topics::{Cube, GroundTruth, RadarConfigTopic};
-use egoradar_types::{AdcFormat, RadarConfig};
+use egoradar_types::RadarConfig;
 use iceoryx2::prelude::*;
-use std::io::Write;
 use std::net::ToSocketAddrs;
 use std::time::{Duration, Instant};
 
@@ -163,124 +164,6 @@ fn parse_dca1000(mut section: toml::Table) -> Result<Dca1000Settings> {
     })
 }
 
-/// Stamp of frame `k`: the simulator's formula, so a capture exported from a simulated run
-/// carries the same stamps as the run.
-fn frame_stamp_ns(radar: &RadarConfig, k: u64) -> u64 {
-    (k as f64 * 1e9 / radar.frame_rate_hz).round() as u64
-}
-
-/// Publishes frame `k`'s ground-truth pose (if the file has one) and writes it to
-/// `groundtruth.tum`.
-fn publish_ground_truth(
-    poses: Option<&Vec<TumPose>>,
-    file: Option<&mut GroundTruthFile>,
-    publisher: &mut TopicPublisher<GroundTruth>,
-    k: u64,
-    stamp: u64,
-) -> Result<()> {
-    let (Some(gt), Some(file)) = (poses, file) else {
-        return Ok(());
-    };
-    let Some(p) = gt.get(k as usize) else {
-        return Ok(());
-    };
-    let pose = GroundTruthPose {
-        stamp_ns: stamp,
-        x_m: p.x,
-        y_m: p.y,
-        z_m: p.z,
-        yaw_rad: p.yaw,
-        ..Default::default()
-    };
-    publisher.publish_with(stamp, 1, |_, out| {
-        out[0] = pose;
-        Ok(())
-    })?;
-    file.write(&pose)
-}
-
-fn run_dca1000(settings: Dca1000Settings) -> Result<()> {
-    let ctx = ProcessContext::from_env("capture")?;
-    let mut cap = open_capture(&settings.bin, &settings.cfg, &settings.options)?;
-    let radar = cap.radar.clone();
-    let node = ctx.domain.node(&ctx.process)?;
-    let mut cube =
-        TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
-    let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
-    let config = publish_config(&node, &ctx, &radar)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let mut gt_file = match &settings.ground_truth {
-        Some(_) => Some(GroundTruthFile::create(&ctx)?),
-        None => None,
-    };
-    ctx.mark_ready()?;
-    tracing::info!(
-        "reading {} ({} device, {})",
-        settings.bin.display(),
-        cap.device.name(),
-        radar.name
-    );
-    let sample_format = cap.reader.layout().sample_format();
-    let mut buffer = vec![ComplexI16::default(); radar.samples_per_frame()];
-    let start = Instant::now();
-    let mut k = 0u64;
-    let mut failure = None;
-    loop {
-        if node.wait(Duration::ZERO).is_err() {
-            break;
-        }
-        let frame = match cap.reader.read_frame(&mut buffer) {
-            Ok(Some(f)) => f,
-            Ok(None) => break,
-            Err(e) => {
-                // Every complete frame before the damage has been published.
-                failure = Some(e);
-                break;
-            }
-        };
-        let stamp = frame_stamp_ns(&radar, k);
-        if settings.realtime {
-            if let Some(wait) = Duration::from_nanos(stamp).checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
-            }
-        }
-        cube.publish_with(stamp, buffer.len(), |h, out| {
-            out.copy_from_slice(&buffer);
-            *h = cube_header(&radar, h.stream, sample_format);
-            h.lost_samples = frame.lost_samples;
-            h.stream.flags |= frame.flags();
-            Ok(())
-        })?;
-        publish_ground_truth(
-            settings.ground_truth.as_ref(),
-            gt_file.as_mut(),
-            &mut ground_truth,
-            k,
-            stamp,
-        )?;
-        config.update_connections();
-        health.tick(
-            &[&cube as &dyn Counters, &ground_truth],
-            &[("frames", k + 1)],
-        )?;
-        k += 1;
-    }
-    let end = frame_stamp_ns(&radar, k);
-    cube.end_of_stream(end)?;
-    ground_truth.end_of_stream(end)?;
-    if let Some(f) = gt_file.as_mut() {
-        f.flush()?;
-    }
-    health.report(&[&cube as &dyn Counters, &ground_truth], &[("frames", k)])?;
-    match failure {
-        Some(e) => Err(anyhow::Error::from(e).context(format!("after {k} complete frames"))),
-        None => {
-            tracing::info!("published {k} frames from {}", settings.bin.display());
-            Ok(())
-        }
-    }
-}
-
 /// The host address the DCA1000 sends its data to is 192.168.33.30, port 4098 (TI's
 /// defaults); any local address receives it, loopback included.
 pub const DEFAULT_UDP_BIND: &str = "0.0.0.0:4098";
@@ -415,130 +298,7 @@ fn udp_layout(s: &Dca1000UdpSettings) -> Result<(RadarConfig, BinLayout)> {
     Ok((radar, layout))
 }
 
-/// Why the receive thread stopped.
-enum StreamEnd {
-    /// No packet for the idle timeout.
-    Idle,
-    /// Asked to stop (signal, frame count reached).
-    Stopped,
-}
-
-/// The receive side of the UDP source: the socket drained as fast as packets come (so the
-/// kernel buffer never fills because the pipeline is busy), frames handed over through a
-/// bounded queue; frames that find the queue full are dropped and counted.
-fn receive_loop(
-    mut receiver: Dca1000UdpReceiver,
-    settings: &Dca1000UdpSettings,
-    queue: std::sync::mpsc::SyncSender<Frame>,
-    shared: &UdpShared,
-) -> Result<StreamEnd> {
-    use std::sync::atomic::Ordering::Relaxed;
-    use std::sync::mpsc::TrySendError;
-    let started = Instant::now();
-    let poll = Duration::from_millis(50);
-    loop {
-        if shared.stop.load(Relaxed) {
-            return Ok(StreamEnd::Stopped);
-        }
-        let frame = receiver.try_next_frame(poll)?;
-        *shared.stats.lock().unwrap_or_else(|e| e.into_inner()) = receiver.stats();
-        shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
-        match frame {
-            Some(f) => match queue.try_send(f) {
-                Ok(()) => {}
-                Err(TrySendError::Full(f)) => {
-                    let n = shared.dropped.fetch_add(1, Relaxed) + 1;
-                    if n == 1 {
-                        tracing::warn!(
-                            frame = f.index,
-                            queue = settings.queue_frames,
-                            "the pipeline fell {} frames behind the DCA1000: dropping frames \
-                             (counted in udp.frames_dropped)",
-                            settings.queue_frames
-                        );
-                    }
-                    receiver.recycle(f);
-                }
-                Err(TrySendError::Disconnected(_)) => return Ok(StreamEnd::Stopped),
-            },
-            None => match receiver.idle_for() {
-                None => {
-                    if let Some(t) = settings.start_timeout {
-                        if started.elapsed() >= t {
-                            bail!(
-                                "no DCA1000 packet on {} within capture.start_timeout_s = {} s \
-                                 (is the DCA1000 streaming to this address? TI's host default \
-                                 is 192.168.33.30:4098)",
-                                settings.bind,
-                                t.as_secs_f64()
-                            );
-                        }
-                    }
-                }
-                Some(idle) if idle >= settings.idle_timeout => {
-                    receiver.finish();
-                    while let Some(f) = receiver.try_next_frame(Duration::ZERO)? {
-                        if queue.send(f).is_err() {
-                            break;
-                        }
-                    }
-                    *shared.stats.lock().unwrap_or_else(|e| e.into_inner()) = receiver.stats();
-                    shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
-                    shared.foreign.store(receiver.foreign_datagrams(), Relaxed);
-                    return Ok(StreamEnd::Idle);
-                }
-                Some(_) => {}
-            },
-        }
-    }
-}
-
-/// State the receive thread shares with the publishing side.
-#[derive(Default)]
-struct UdpShared {
-    stop: std::sync::atomic::AtomicBool,
-    dropped: std::sync::atomic::AtomicU64,
-    /// Datagrams from another sender than the board, dropped.
-    foreign: std::sync::atomic::AtomicU64,
-    stats: std::sync::Mutex<UdpStats>,
-}
-
-/// The counters of the UDP source, for health and the end-of-run summary.
-fn udp_counters(
-    stats: &UdpStats,
-    dropped: u64,
-    foreign: u64,
-    published: &UdpPublished,
-) -> Vec<(&'static str, u64)> {
-    vec![
-        ("frames", published.frames),
-        ("frames_lost_samples", published.frames_lost_samples),
-        ("lost_samples", published.lost_samples),
-        ("udp.packets", stats.packets),
-        ("udp.packets_lost", stats.packets_lost),
-        ("udp.duplicates", stats.duplicates),
-        ("udp.reordered", stats.reordered),
-        ("udp.late", stats.late),
-        ("udp.malformed", stats.malformed),
-        ("udp.bytes_lost", stats.bytes_lost),
-        ("udp.frames_complete", stats.frames_complete),
-        ("udp.frames_incomplete", stats.frames_incomplete),
-        ("udp.frames_missing", stats.frames_missing),
-        ("udp.frames_dropped", dropped),
-        ("udp.foreign_datagrams", foreign),
-    ]
-}
-
-#[derive(Default)]
-struct UdpPublished {
-    frames: u64,
-    frames_lost_samples: u64,
-    lost_samples: u64,
-}
-
 fn run_dca1000_udp(settings: Dca1000UdpSettings) -> Result<()> {
-    use std::sync::atomic::Ordering::Relaxed;
-    let ctx = ProcessContext::from_env("capture")?;
     let (radar, layout) = udp_layout(&settings)?;
     let mut rcfg = UdpReceiverConfig::new(layout.frame_bytes());
     rcfg.idle_timeout = settings.idle_timeout;
@@ -555,131 +315,24 @@ fn run_dca1000_udp(settings: Dca1000UdpSettings) -> Result<()> {
     let local = receiver
         .local_addr()
         .map_or_else(|| settings.bind.clone(), |a| a.to_string());
-    let node = ctx.domain.node(&ctx.process)?;
-    let mut cube =
-        TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
-    let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
-    let config = publish_config(&node, &ctx, &radar)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let mut gt_file = match &settings.ground_truth {
-        Some(_) => Some(GroundTruthFile::create(&ctx)?),
-        None => None,
-    };
-    let shared = UdpShared::default();
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Frame>(settings.queue_frames);
-    // Ready once the socket is bound: a sender started after this loses nothing.
-    ctx.mark_ready()?;
     tracing::info!(
         "receiving the DCA1000 stream on {local} ({} bytes per frame, {})",
         layout.frame_bytes(),
         radar.name
     );
-    let sample_format = layout.sample_format();
-    let mut published = UdpPublished::default();
-    let mut last_index = None;
-    let (end, publish_result) = std::thread::scope(|scope| {
-        let shared = &shared;
-        let settings = &settings;
-        let receiving = scope.spawn(move || receive_loop(receiver, settings, tx, shared));
-        let mut publish = || -> Result<()> {
-            loop {
-                if node.wait(Duration::ZERO).is_err() {
-                    tracing::info!("stop requested after {} frames", published.frames);
-                    return Ok(());
-                }
-                match rx.recv_timeout(Duration::from_millis(100)) {
-                    Ok(frame) => {
-                        let stamp = frame_stamp_ns(&radar, frame.index);
-                        let mut lost = 0;
-                        cube.publish_with(stamp, radar.samples_per_frame(), |h, out| {
-                            lost = frame.decode(&layout, out)?;
-                            *h = cube_header(&radar, h.stream, sample_format);
-                            h.lost_samples = lost;
-                            h.stream.flags |= frame.flags();
-                            Ok(())
-                        })?;
-                        published.frames += 1;
-                        published.lost_samples += lost as u64;
-                        if lost > 0 {
-                            published.frames_lost_samples += 1;
-                            tracing::warn!(
-                                frame = frame.index,
-                                lost_samples = lost,
-                                lost_bytes = frame.lost_bytes(),
-                                "frame published with zero-filled samples (flag lost_samples)"
-                            );
-                        }
-                        last_index = Some(frame.index);
-                        publish_ground_truth(
-                            settings.ground_truth.as_ref(),
-                            gt_file.as_mut(),
-                            &mut ground_truth,
-                            frame.index,
-                            stamp,
-                        )?;
-                        if settings.max_frames.is_some_and(|m| published.frames >= m) {
-                            tracing::info!("capture.max_frames = {} reached", published.frames);
-                            return Ok(());
-                        }
-                    }
-                    Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-                    Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
-                }
-                config.update_connections();
-                let stats = *shared.stats.lock().unwrap_or_else(|e| e.into_inner());
-                let extra = udp_counters(
-                    &stats,
-                    shared.dropped.load(Relaxed),
-                    shared.foreign.load(Relaxed),
-                    &published,
-                );
-                health.tick(&[&cube as &dyn Counters, &ground_truth], &extra)?;
-            }
-        };
-        let result = publish();
-        shared.stop.store(true, Relaxed);
-        drop(rx);
-        let end = receiving
-            .join()
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the DCA1000 receive thread panicked")));
-        (end, result)
-    });
-    // The final counters go out before the end of stream, while the recorder still listens.
-    let stats = *shared.stats.lock().unwrap_or_else(|e| e.into_inner());
-    let dropped = shared.dropped.load(Relaxed);
-    let counters = udp_counters(&stats, dropped, shared.foreign.load(Relaxed), &published);
-    health.report(&[&cube as &dyn Counters, &ground_truth], &counters)?;
-    let end_stamp = last_index.map_or(0, |k| frame_stamp_ns(&radar, k + 1));
-    cube.end_of_stream(end_stamp)?;
-    ground_truth.end_of_stream(end_stamp)?;
-    if let Some(f) = gt_file.as_mut() {
-        f.flush()?;
-    }
-    let why = match &end {
-        Ok(StreamEnd::Idle) => format!("no packet for {} s", settings.idle_timeout.as_secs_f64()),
-        Ok(StreamEnd::Stopped) => "stopped".to_string(),
-        Err(e) => format!("receive error: {e:#}"),
+    let cfg = UdpSourceConfig {
+        idle_timeout: settings.idle_timeout,
+        start_timeout: settings.start_timeout,
+        max_frames: settings.max_frames,
+        queue_frames: settings.queue_frames,
+        bind: settings.bind.clone(),
     };
-    write_udp_summary(&ctx, &local, &why, &counters)?;
-    tracing::info!(
-        "DCA1000 UDP stream ended ({why}): {} frames published ({} complete, {} with lost \
-         samples, {} lost entirely, {} dropped behind the pipeline); packets: {} received, {} \
-         lost, {} duplicate, {} reordered, {} late, {} malformed; {} bytes zero-filled",
-        published.frames,
-        stats.frames_complete,
-        stats.frames_incomplete,
-        stats.frames_missing,
-        dropped,
-        stats.packets,
-        stats.packets_lost,
-        stats.duplicates,
-        stats.reordered,
-        stats.late,
-        stats.malformed,
-        stats.bytes_lost
-    );
-    publish_result?;
-    end.map(drop)
+    let mut source = UdpSource::start(receiver, radar, layout, cfg, settings.ground_truth);
+    // Ready once the socket is bound: a sender started after this loses nothing.
+    let ctx = ProcessContext::from_env("capture")?;
+    let ended = publish_frames(&ctx, &mut source, false)?;
+    write_udp_summary(&ctx, &local, &ended.why, &ended.counters)?;
+    ended.result
 }
 
 /// `capture_udp.json` in the run directory: the stream's final counters.
@@ -702,7 +355,6 @@ fn write_udp_summary(
 }
 
 pub struct SimSettings {
-    radar: RadarConfig,
     /// Hold frames to their real time (live) instead of as fast as subscribers allow.
     realtime: Option<bool>,
     sim: Simulator,
@@ -798,10 +450,9 @@ pub fn simulator_section(mut section: toml::Table) -> Result<SimulatorSection> {
 
 fn parse_simulator(section: toml::Table) -> Result<SimSettings> {
     let parts = simulator_section(section)?;
-    let sim = Simulator::new(parts.radar.clone(), &parts.simulation)
-        .context("capture simulation settings")?;
+    let sim =
+        Simulator::new(parts.radar, &parts.simulation).context("capture simulation settings")?;
     Ok(SimSettings {
-        radar: parts.radar,
         realtime: parts.realtime,
         sim,
     })
@@ -861,117 +512,195 @@ fn cube_header(radar: &RadarConfig, stream: StreamHeader, sample_format: u32) ->
     }
 }
 
-/// `groundtruth.tum` in the run directory, written as frames go by.
-struct GroundTruthFile(std::io::BufWriter<std::fs::File>);
-
-impl GroundTruthFile {
-    fn create(ctx: &ProcessContext) -> Result<Self> {
-        std::fs::create_dir_all(&ctx.run_dir)?;
-        let path = ctx.run_dir.join("groundtruth.tum");
-        let mut f = std::io::BufWriter::new(
-            std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        f.write_all(format_tum(&[]).as_bytes())?;
-        Ok(Self(f))
-    }
-    fn write(&mut self, gt: &GroundTruthPose) -> Result<()> {
-        let pose = TumPose {
-            stamp_ns: gt.stamp_ns,
-            x: gt.x_m,
-            y: gt.y_m,
-            z: gt.z_m,
-            yaw: gt.yaw_rad,
-        };
-        Ok(self.0.write_all(tum_line(&pose).as_bytes())?)
-    }
-    fn flush(&mut self) -> Result<()> {
-        Ok(self.0.flush()?)
-    }
+/// Where a restarted capture goes on: the frame after the last one it published.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct CaptureCheckpoint {
+    next_frame: u64,
 }
 
-fn run_simulator(settings: SimSettings) -> Result<()> {
-    let ctx = ProcessContext::from_env("capture")?;
-    let SimSettings {
-        radar,
-        realtime,
-        sim,
-    } = settings;
-    // The pacing reaches every process through the launcher's environment; here it only
-    // decides whether to hold frames to real time.
-    let realtime = realtime.unwrap_or(ctx.pacing == Pacing::Live);
-    let node = ctx.domain.node(&ctx.process)?;
-    let mut cube =
-        TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, radar.samples_per_frame())?;
-    let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
-    let config = publish_config(&node, &ctx, &radar)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let mut gt_file = GroundTruthFile::create(&ctx)?;
-    ctx.mark_ready()?;
+/// How a source's stream ended.
+struct Ended {
+    why: String,
+    counters: Vec<(&'static str, u64)>,
+    /// A source that failed part-way (a damaged file) fails the process, after every frame
+    /// before the damage has been published and the stream ended.
+    result: Result<()>,
+}
 
-    let frames = sim.frame_count();
-    tracing::info!(
-        "simulating {frames} frames of {} ({} samples per frame), {} pacing",
-        radar.name,
-        radar.samples_per_frame(),
-        if realtime { "real-time" } else { "lossless" }
-    );
-    let sample_format = match radar.adc_format {
-        AdcFormat::Complex => SAMPLE_FORMAT_COMPLEX,
-        AdcFormat::Real => SAMPLE_FORMAT_REAL,
+/// The one publish loop of every frame source: each frame is written by the source straight
+/// into the loaned shared memory, held to real time if asked (`realtime`), published with its
+/// ground truth (topic and `groundtruth.tum`), and checkpointed, so a restarted capture resumes
+/// at the next frame instead of starting the run again.
+fn publish_frames(
+    ctx: &ProcessContext,
+    source: &mut dyn FrameSource,
+    realtime: bool,
+) -> Result<Ended> {
+    let radar = source.radar().clone();
+    let node = ctx.domain.node(&ctx.process)?;
+    let samples = radar.samples_per_frame();
+    let mut cube = TopicPublisher::<Cube>::new(&node, &ctx.sensor, ctx.pacing, samples)?;
+    let mut ground_truth = TopicPublisher::<GroundTruth>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
+    let config = publish_config(&node, ctx, &radar)?;
+    let mut health = HealthReporter::new(&node, ctx)?;
+    let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
+    let resumed = match checkpoint.load::<CaptureCheckpoint>() {
+        Ok(Some(cp)) => match source.resume_at(cp.next_frame)? {
+            Resumed::At(k) => {
+                tracing::warn!("resuming after a restart at frame {k}");
+                true
+            }
+            Resumed::Live => {
+                tracing::warn!(
+                    "restarted: a live stream goes on with what the sensor sends now (frames \
+                     after {} were lost)",
+                    cp.next_frame
+                );
+                true
+            }
+        },
+        Ok(None) => false,
+        Err(e) => {
+            tracing::error!("cannot resume, starting the stream again: {e:#}");
+            false
+        }
     };
+    let mut gt_file = None;
+    let sample_format = source.sample_format();
+    ctx.mark_ready()?;
+    tracing::info!(
+        "{} ({samples} samples per frame), {}",
+        radar.name,
+        if realtime {
+            "real-time"
+        } else {
+            "as fast as the pipeline takes it"
+        }
+    );
     let start = Instant::now();
-    let mut saturated_frames = 0u64;
-    for k in 0..frames {
+    let first_stamp = source.next_stamp_ns().unwrap_or(0);
+    let mut result = Ok(());
+    let mut counters = Vec::new();
+    loop {
         if node.wait(Duration::ZERO).is_err() {
-            tracing::info!("stop requested after {k} frames");
+            tracing::info!("stop requested");
             break;
         }
-        let stamp = sim.frame_stamp_ns(k);
-        if realtime {
-            if let Some(wait) = Duration::from_nanos(stamp).checked_sub(start.elapsed()) {
+        if let Some(stamp) = source.next_stamp_ns().filter(|_| realtime) {
+            let due = Duration::from_nanos(stamp.saturating_sub(first_stamp));
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
                 std::thread::sleep(wait);
             }
         }
-        // Rendered in place, in the loaned shared memory.
-        cube.publish_with(stamp, radar.samples_per_frame(), |h, out| {
-            let stats = sim.render_frame(k, out)?;
+        let mut next = Next::NotYet;
+        let sent = cube.publish_if(0, samples, |h, out| {
+            next = source.next_frame(out)?;
+            let Next::Frame(f) = next else {
+                return Ok(false);
+            };
             *h = cube_header(&radar, h.stream, sample_format);
-            h.saturated_samples = stats.saturated_samples;
-            if stats.saturated_samples > 0 {
-                h.stream.flags |= FLAG_SATURATED;
-                saturated_frames += 1;
+            h.stream.stamp_ns = f.stamp_ns;
+            h.stream.flags |= f.flags;
+            h.lost_samples = f.lost_samples;
+            h.saturated_samples = f.saturated_samples;
+            Ok(true)
+        });
+        if let Err(e) = sent {
+            result = Err(e);
+            break;
+        }
+        match next {
+            Next::Frame(f) => {
+                if let Some(gt) = source.ground_truth(f.index) {
+                    ground_truth.publish_with(gt.stamp_ns, 1, |_, out| {
+                        out[0] = gt;
+                        Ok(())
+                    })?;
+                    if gt_file.is_none() {
+                        let path = ctx.run_dir.join("groundtruth.tum");
+                        gt_file = Some(
+                            TumFile::open(&path, resumed)
+                                .with_context(|| format!("opening {}", path.display()))?,
+                        );
+                    }
+                    if let Some(file) = gt_file.as_mut() {
+                        file.write(&TumPose {
+                            stamp_ns: gt.stamp_ns,
+                            x: gt.x_m,
+                            y: gt.y_m,
+                            z: gt.z_m,
+                            yaw: gt.yaw_rad,
+                        })?;
+                    }
+                }
+                checkpoint.save(&CaptureCheckpoint {
+                    next_frame: f.index + 1,
+                })?;
             }
-            Ok(())
-        })?;
-        let gt = sim.ground_truth(k);
-        ground_truth.publish_with(gt.stamp_ns, 1, |_, out| {
-            out[0] = gt;
-            Ok(())
-        })?;
-        gt_file.write(&gt)?;
+            Next::End => break,
+            Next::NotYet => {}
+        }
         config.update_connections();
-        let extra = [
-            ("frames", k as u64 + 1),
-            ("frames_saturated", saturated_frames),
-        ];
-        health.tick(&[&cube as &dyn Counters, &ground_truth], &extra)?;
+        counters.clear();
+        source.counters(&mut counters);
+        health.tick(&[&cube as &dyn Counters, &ground_truth], &counters)?;
     }
-    gt_file.flush()?;
-    let end = sim.frame_stamp_ns(frames);
+    // The final counters go out before the end of stream, while the recorder still listens.
+    counters.clear();
+    source.counters(&mut counters);
+    health.report(&[&cube as &dyn Counters, &ground_truth], &counters)?;
+    let end = source.end_stamp_ns();
     cube.end_of_stream(end)?;
     ground_truth.end_of_stream(end)?;
-    let extra = [
-        ("frames", cube.sent().saturating_sub(1)),
-        ("frames_saturated", saturated_frames),
-    ];
-    health.report(&[&cube as &dyn Counters, &ground_truth], &extra)?;
+    let why = match source.close() {
+        Ok(why) => why,
+        Err(e) => {
+            let why = format!("source error: {e:#}");
+            result = result.and(Err(anyhow::Error::from(e)));
+            why
+        }
+    };
     tracing::info!(
-        "published {} frames in {:.1} s ({} deliveries dropped)",
+        "{why}: published {} frames in {:.1} s ({} deliveries dropped)",
         cube.sent().saturating_sub(1),
         start.elapsed().as_secs_f64(),
         cube.dropped()
     );
-    Ok(())
+    Ok(Ended {
+        why,
+        counters,
+        result,
+    })
+}
+
+fn run_simulator(settings: SimSettings) -> Result<()> {
+    let ctx = ProcessContext::from_env("capture")?;
+    // The pacing reaches every process through the launcher's environment; here it only
+    // decides whether to hold frames to real time.
+    let realtime = settings.realtime.unwrap_or(ctx.pacing == Pacing::Live);
+    let mut source = SimulatorSource::new(settings.sim);
+    publish_frames(&ctx, &mut source, realtime)?.result
+}
+
+fn run_dca1000(settings: Dca1000Settings) -> Result<()> {
+    let ctx = ProcessContext::from_env("capture")?;
+    let capture = open_capture(&settings.bin, &settings.cfg, &settings.options)?;
+    tracing::info!(
+        "reading {} ({} device, {})",
+        settings.bin.display(),
+        capture.device.name(),
+        capture.radar.name
+    );
+    let mut source = FileSource::new(capture, settings.ground_truth);
+    let ended = publish_frames(&ctx, &mut source, settings.realtime)?;
+    let frames =
+        source.capture().reader.offset() / source.capture().reader.layout().frame_bytes() as u64;
+    ended.result.with_context(|| {
+        format!(
+            "after {frames} complete frames of {}",
+            settings.bin.display()
+        )
+    })
 }
 
 #[cfg(test)]

@@ -1,17 +1,20 @@
 //! evaluator: collects the ground truth and the estimated trajectory as they stream by and,
 //! when both have ended, writes `metrics.json` and the plots into the run directory. With
 //! loop-closure descriptors in the run it also scores them against the ground truth
-//! (precision and recall of true revisits).
+//! (precision and recall of true revisits). It journals every pose it takes into the run
+//! directory, so a restarted evaluator scores the whole run, not only what came after.
 
 use anyhow::{Context, Result};
 use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
-use egoradar_node::{HealthReporter, ProcessContext, TopicSubscriber, Wakeup};
+use egoradar_node::{
+    run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicSubscriber,
+    STATE_DIR,
+};
 use egoradar_optimiser::{revisit_precision_recall, LoopDetectorConfig};
-use egoradar_types::frames::TumPose;
+use egoradar_types::frames::{parse_tum, TumFile, TumPose};
 use egoradar_types::msg::FRAME_MAP;
 use egoradar_types::topics::{Descriptor, GroundTruth, LoopClosures, Trajectory};
 use std::collections::BTreeMap;
-use std::time::Duration;
 
 pub struct Settings {
     options: EvalOptions,
@@ -66,37 +69,134 @@ pub fn run(settings: Settings) -> Result<()> {
     let traj_sub = TopicSubscriber::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing)?;
     let loops_sub = TopicSubscriber::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing)?;
     let desc_sub = TopicSubscriber::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let wakeup = Wakeup::new()?;
-    let _guards = wakeup.attach(&[gt_sub.listener(), traj_sub.listener()])?;
-    ctx.mark_ready()?;
+    let mut collect = Collect {
+        gt_sub: &gt_sub,
+        traj_sub: &traj_sub,
+        loops_sub: &loops_sub,
+        desc_sub: &desc_sub,
+        run: RunSoFar::resume(&ctx)?,
+        descriptors: BTreeMap::new(),
+    };
+    // Loop closures are optional (no optimiser in the seed-000 pipeline): not awaited.
+    let inputs = Inputs::new()
+        .stream(&gt_sub)
+        .stream(&traj_sub)
+        .optional(&loops_sub)
+        .optional(&desc_sub);
+    if run_service(&ctx, &node, inputs, &mut collect)? == Ending::Stopped {
+        return Ok(());
+    }
+    let Collect {
+        run, descriptors, ..
+    } = collect;
+    evaluate(&ctx, settings, run, &descriptors)
+}
 
-    let mut gt = Vec::new();
+/// Everything the evaluator has seen of the run, journalled as it comes
+/// (`state/<process>.{groundtruth,odom,map}.tum`, `state/<process>.json`).
+struct RunSoFar {
+    gt: BTreeMap<u64, TumPose>,
     // Keyed by stamp: a `map` trajectory republishes earlier poses after each loop closure,
     // and the newest value of each pose is the estimate. `odom` (matcher) and `map`
     // (optimiser, after loop closure) are kept apart.
-    let mut odom: BTreeMap<u64, TumPose> = BTreeMap::new();
-    let mut map: BTreeMap<u64, TumPose> = BTreeMap::new();
-    let mut loop_closures = 0u64;
-    let mut descriptors: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
-        gt_sub.drain(|_, poses| {
-            gt.extend(poses.iter().map(|g| TumPose {
-                stamp_ns: g.stamp_ns,
-                x: g.x_m,
-                y: g.y_m,
-                z: g.z_m,
-                yaw: g.yaw_rad,
-            }));
+    odom: BTreeMap<u64, TumPose>,
+    map: BTreeMap<u64, TumPose>,
+    loop_closures: u64,
+    journal: [TumFile; 3],
+    counts: Checkpoint,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Counts {
+    loop_closures: u64,
+}
+
+const GT: usize = 0;
+const ODOM: usize = 1;
+const MAP: usize = 2;
+
+impl RunSoFar {
+    fn resume(ctx: &ProcessContext) -> Result<Self> {
+        let dir = ctx.run_dir.join(STATE_DIR);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut stores: [BTreeMap<u64, TumPose>; 3] = Default::default();
+        let mut journal = Vec::new();
+        for (store, name) in stores.iter_mut().zip(["groundtruth", "odom", "map"]) {
+            let path = dir.join(format!("{}.{name}.tum", ctx.process));
+            if let Ok(text) = std::fs::read_to_string(&path) {
+                // A line cut by the crash is the only damage a journal can have: keep the rest.
+                let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+                let poses =
+                    parse_tum(whole).with_context(|| format!("journal {}", path.display()))?;
+                store.extend(poses.into_iter().map(|p| (p.stamp_ns, p)));
+            }
+            journal.push(
+                TumFile::open(&path, true)
+                    .with_context(|| format!("opening {}", path.display()))?,
+            );
+        }
+        let counts = Checkpoint::new(&ctx.run_dir, &ctx.process);
+        let loop_closures = counts.load::<Counts>()?.map_or(0, |c| c.loop_closures);
+        let [gt, odom, map] = stores;
+        if !gt.is_empty() || !odom.is_empty() {
+            tracing::warn!(
+                "resuming after a restart with {} ground-truth poses, {} odom and {} map poses",
+                gt.len(),
+                odom.len(),
+                map.len()
+            );
+        }
+        Ok(Self {
+            gt,
+            odom,
+            map,
+            loop_closures,
+            journal: journal
+                .try_into()
+                .map_err(|_| anyhow::anyhow!("three journals"))?,
+            counts,
+        })
+    }
+
+    fn take(&mut self, which: usize, pose: TumPose) -> Result<()> {
+        self.journal[which].write(&pose)?;
+        let store = match which {
+            GT => &mut self.gt,
+            ODOM => &mut self.odom,
+            _ => &mut self.map,
+        };
+        store.insert(pose.stamp_ns, pose);
+        Ok(())
+    }
+}
+
+struct Collect<'a> {
+    gt_sub: &'a TopicSubscriber<GroundTruth>,
+    traj_sub: &'a TopicSubscriber<Trajectory>,
+    loops_sub: &'a TopicSubscriber<LoopClosures>,
+    desc_sub: &'a TopicSubscriber<Descriptor>,
+    run: RunSoFar,
+    descriptors: BTreeMap<u64, Vec<f32>>,
+}
+
+impl Service for Collect<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        let run = &mut self.run;
+        self.gt_sub.drain(|_, poses| {
+            for g in poses {
+                let pose = TumPose {
+                    stamp_ns: g.stamp_ns,
+                    x: g.x_m,
+                    y: g.y_m,
+                    z: g.z_m,
+                    yaw: g.yaw_rad,
+                };
+                run.take(GT, pose)?;
+            }
             Ok(())
         })?;
-        traj_sub.drain(|h, poses| {
-            let est = if h.frame == FRAME_MAP {
-                &mut map
-            } else {
-                &mut odom
-            };
+        self.traj_sub.drain(|h, poses| {
+            let which = if h.frame == FRAME_MAP { MAP } else { ODOM };
             for p in poses {
                 let pose = TumPose {
                     stamp_ns: p.stamp_ns,
@@ -105,35 +205,64 @@ pub fn run(settings: Settings) -> Result<()> {
                     z: 0.0,
                     yaw: p.yaw_rad,
                 };
-                est.insert(p.stamp_ns, pose);
+                run.take(which, pose)?;
             }
             Ok(())
         })?;
-        loops_sub.drain(|h, l| {
+        let mut new_loops = 0;
+        self.loops_sub.drain(|h, l| {
             if !h.stream.is_end_of_stream() {
-                loop_closures += l.len() as u64;
+                new_loops += l.len() as u64;
             }
             Ok(())
         })?;
-        desc_sub.drain(|h, d| {
+        if new_loops > 0 {
+            run.loop_closures += new_loops;
+            run.counts.save(&Counts {
+                loop_closures: run.loop_closures,
+            })?;
+        }
+        let descriptors = &mut self.descriptors;
+        self.desc_sub.drain(|h, d| {
             if !h.stream.is_end_of_stream() && !d.is_empty() {
                 descriptors.insert(h.stream.stamp_ns, d.to_vec());
             }
             Ok(())
         })?;
-        health.tick(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
-        if !running {
-            return Ok(());
-        }
-        // Loop closures are optional (no optimiser in the seed-000 pipeline): not awaited.
-        if gt_sub.finished() && traj_sub.finished() {
-            break;
-        }
+        Ok(())
     }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl Counters for Collect<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        out.push(("evaluator.ground_truth".into(), self.run.gt.len() as u64));
+        out.push(("evaluator.odom".into(), self.run.odom.len() as u64));
+        out.push(("evaluator.map".into(), self.run.map.len() as u64));
+    }
+}
+
+/// Both streams have ended: score the run and write the report.
+fn evaluate(
+    ctx: &ProcessContext,
+    settings: Settings,
+    run: RunSoFar,
+    descriptors: &BTreeMap<u64, Vec<f32>>,
+) -> Result<()> {
+    let RunSoFar {
+        gt,
+        odom,
+        map,
+        loop_closures,
+        ..
+    } = run;
+    let gt: Vec<TumPose> = gt.into_values().collect();
     if gt.is_empty() {
         // A real sensor has no ground truth: the trajectory is written, metrics are not.
         tracing::info!("no ground truth in this run: metrics.json is not written");
-        health.report(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
         return Ok(());
     }
     let has_map = !map.is_empty();
@@ -155,7 +284,7 @@ pub fn run(settings: Settings) -> Result<()> {
     });
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
     let mut json = serde_json::to_value(&evaluation.metrics)?;
-    if let Some(score) = score_descriptors(&gt, &descriptors, &settings.revisit)? {
+    if let Some(score) = score_descriptors(&gt, descriptors, &settings.revisit)? {
         tracing::info!("descriptor against ground truth: {score}");
         json["descriptor_revisit"] = score;
     }
@@ -188,7 +317,6 @@ pub fn run(settings: Settings) -> Result<()> {
         m.ate_yaw_rmse_deg,
         report.metrics_json.display()
     );
-    health.report(&[&gt_sub, &traj_sub, &loops_sub, &desc_sub], &[])?;
     Ok(())
 }
 

@@ -1,22 +1,26 @@
 //! matcher: frame-to-frame odometry, integrated in `odom`. Method `icp` (seed 000) matches the
 //! tracked static points; method `grid` (seed 001) scores candidate motions by the Pearson
 //! correlation of the keypoints' range-azimuth ROIs. Publishes each step and the pose, and
-//! writes the trajectory as TUM into the run directory.
+//! writes the trajectory as TUM into the run directory. A restarted matcher continues from the
+//! last pose it published (its checkpoint): the frames it missed are bridged at constant
+//! velocity and flagged, and the TUM file is appended to.
 
 use super::RadarConfigWatch;
 use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
-    GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn, OdometryOutput,
+    Continuation, GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn,
+    OdometryConfig, OdometryOutput, PoseCheckpoint, Twist,
 };
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
-use egoradar_types::frames::{format_tum, tum_line, TumPose};
+use egoradar_node::{
+    run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
+    TopicSubscriber,
+};
+use egoradar_types::frames::{TumFile, TumPose};
 use egoradar_types::msg::{Detection, PoseStamped, RangeAzimuthHeader, FLAG_INVALID, FRAME_ODOM};
 use egoradar_types::topics::{Keypoints, Odometry, RangeAzimuth, Tracks, Trajectory};
 use egoradar_types::Se2;
 use iceoryx2::prelude::*;
 use std::collections::VecDeque;
-use std::io::Write;
-use std::time::Duration;
 
 pub enum Method {
     Icp(MatcherConfig),
@@ -50,36 +54,82 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
     Ok(Settings { method, output })
 }
 
-/// Publishes the steps and poses and appends them to the TUM file.
-struct OdometryOut {
+/// The pose stream: publishes each frame's step and pose, appends it to the TUM file, and
+/// checkpoints it, so that a restarted matcher carries the trajectory on where it stopped.
+struct PoseStream {
     odometry: TopicPublisher<Odometry>,
     trajectory: TopicPublisher<Trajectory>,
-    tum: std::io::BufWriter<std::fs::File>,
-    frames: u64,
+    tum: TumFile,
+    checkpoint: Checkpoint,
+    continuation: Continuation,
+    /// What the checkpoint holds: the last pose published.
+    last: Option<PoseCheckpoint>,
     invalid: u64,
-    last_stamp: u64,
+    /// Frames older than the last pose published (a restart's stale input), skipped.
+    stale: u64,
 }
 
-impl OdometryOut {
-    fn new(node: &Node<ipc::Service>, ctx: &ProcessContext, file: &str) -> Result<Self> {
+impl PoseStream {
+    fn open(
+        node: &Node<ipc::Service>,
+        ctx: &ProcessContext,
+        file: &str,
+        odometry: &OdometryConfig,
+    ) -> Result<Self> {
+        let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
+        let last = match checkpoint.load::<PoseCheckpoint>() {
+            Ok(cp) => cp,
+            Err(e) => {
+                tracing::error!("cannot resume, starting a new trajectory at the origin: {e:#}");
+                None
+            }
+        };
+        let continuation = match &last {
+            Some(cp) => {
+                tracing::warn!(
+                    "resuming after a restart from pose {} at {:.3} s ({:.3}, {:.3}, {:.2} deg)",
+                    cp.poses,
+                    cp.stamp_ns as f64 * 1e-9,
+                    cp.pose[0],
+                    cp.pose[1],
+                    cp.pose[2].to_degrees()
+                );
+                Continuation::resume(odometry, cp)
+            }
+            None => Continuation::fresh(),
+        };
         let path = ctx.run_dir.join(file);
-        let mut tum = std::io::BufWriter::new(
-            std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-        );
-        tum.write_all(format_tum(&[]).as_bytes())?;
+        let tum = TumFile::open(&path, last.is_some())
+            .with_context(|| format!("opening {}", path.display()))?;
         Ok(Self {
             odometry: TopicPublisher::new(node, &ctx.sensor, ctx.pacing, 1)?,
             trajectory: TopicPublisher::new(node, &ctx.sensor, ctx.pacing, 1)?,
             tum,
-            frames: 0,
+            checkpoint,
+            continuation,
+            last,
             invalid: 0,
-            last_stamp: 0,
+            stale: 0,
         })
     }
 
-    /// One frame's result: a step (or `None` for the first frame, the origin of `odom`).
-    fn frame(&mut self, stamp: u64, out: Option<&OdometryOutput>) -> Result<()> {
-        let pose = match out {
+    /// One frame's result: a step, or `None` when the matcher had nothing to match it against
+    /// (its first frame: the origin of `odom`, or after a restart the bridged gap).
+    fn frame(
+        &mut self,
+        stamp: u64,
+        out: Option<&OdometryOutput>,
+        twist: Option<Twist>,
+    ) -> Result<()> {
+        if self.last.is_some_and(|l| stamp <= l.stamp_ns) {
+            self.stale += 1;
+            return Ok(());
+        }
+        let placed = match out {
+            Some(o) => Some(self.continuation.place(o)),
+            None => self.continuation.first_frame(stamp),
+        };
+        let pose = match &placed {
             Some(o) => {
                 if o.flags & FLAG_INVALID != 0 {
                     self.invalid += 1;
@@ -104,31 +154,55 @@ impl OdometryOut {
                 ..PoseStamped::default()
             },
         };
-        self.frames += 1;
-        self.last_stamp = stamp;
-        let index = (self.frames - 1) as u32;
+        let index = self.last.map_or(0, |l| l.poses);
+        let flags = placed.map_or(0, |o| o.flags);
         self.trajectory.publish_with(stamp, 1, |th, e| {
+            th.stream.flags = flags;
             th.frame = FRAME_ODOM;
-            th.first_index = index;
+            th.first_index = index as u32;
             e[0] = pose;
             Ok(())
         })?;
-        let line = tum_line(&TumPose {
+        self.tum.write(&TumPose {
             stamp_ns: stamp,
             x: pose.x_m,
             y: pose.y_m,
             z: 0.0,
             yaw: pose.yaw_rad,
-        });
-        self.tum.write_all(line.as_bytes())?;
+        })?;
+        let cp = PoseCheckpoint {
+            stamp_ns: stamp,
+            pose: [pose.x_m, pose.y_m, pose.yaw_rad],
+            covariance: pose.covariance,
+            twist: twist
+                .map(|t| [t.vx_mps, t.vy_mps, t.yaw_rate_rps])
+                .or(self.last.and_then(|l| l.twist)),
+            poses: index + 1,
+        };
+        self.checkpoint.save(&cp)?;
+        self.last = Some(cp);
         Ok(())
     }
 
+    fn poses(&self) -> u64 {
+        self.last.map_or(0, |l| l.poses)
+    }
+
     fn finish(&mut self) -> Result<()> {
-        self.tum.flush()?;
-        self.odometry.end_of_stream(self.last_stamp)?;
-        self.trajectory.end_of_stream(self.last_stamp)?;
+        let stamp = self.last.map_or(0, |l| l.stamp_ns);
+        self.odometry.end_of_stream(stamp)?;
+        self.trajectory.end_of_stream(stamp)?;
+        tracing::info!("{} poses ({} invalid steps)", self.poses(), self.invalid);
         Ok(())
+    }
+}
+
+impl Counters for PoseStream {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.odometry.counters(out);
+        self.trajectory.counters(out);
+        out.push(("odometry.invalid_steps".into(), self.invalid));
+        out.push(("matcher.stale_frames".into(), self.stale));
     }
 }
 
@@ -141,6 +215,14 @@ pub fn run(settings: Settings) -> Result<()> {
     }
 }
 
+/// Seed 000: tracks → ICP.
+struct IcpMatching<'a> {
+    tracks: &'a TopicSubscriber<Tracks>,
+    icp: IcpOdometry,
+    poses: PoseStream,
+    errors: u64,
+}
+
 fn run_icp(
     ctx: &ProcessContext,
     node: &Node<ipc::Service>,
@@ -148,15 +230,19 @@ fn run_icp(
     file: &str,
 ) -> Result<()> {
     let tracks = TopicSubscriber::<Tracks>::new(node, &ctx.sensor, ctx.pacing)?;
-    let mut out = OdometryOut::new(node, ctx, file)?;
-    let mut health = HealthReporter::new(node, ctx)?;
-    let wakeup = Wakeup::new()?;
-    let _guards = wakeup.attach(&[tracks.listener()])?;
-    ctx.mark_ready()?;
-    let mut icp = IcpOdometry::new(cfg)?;
-    let mut errors = 0u64;
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
+    let mut matching = IcpMatching {
+        tracks: &tracks,
+        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
+        icp: IcpOdometry::new(cfg)?,
+        errors: 0,
+    };
+    run_service(ctx, node, Inputs::new().stream(&tracks), &mut matching)?;
+    Ok(())
+}
+
+impl Service for IcpMatching<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        let tracks = self.tracks;
         tracks.drain(|h, ts| {
             if h.stream.is_end_of_stream() {
                 return Ok(());
@@ -167,27 +253,48 @@ fn run_icp(
                     since_stamp_ns,
                     yaw_rad,
                 });
-            match icp.process_tracks(h.stream.stamp_ns, ts, turn) {
-                Ok(step) => out.frame(h.stream.stamp_ns, step.as_ref().map(|s| &s.odometry)),
+            match self.icp.process_tracks(h.stream.stamp_ns, ts, turn) {
+                Ok(step) => self.poses.frame(
+                    h.stream.stamp_ns,
+                    step.as_ref().map(|s| &s.odometry),
+                    self.icp.twist(),
+                ),
                 Err(e) => {
-                    errors += 1;
+                    self.errors += 1;
                     tracing::warn!("frame {}: {e}", h.stream.seq);
                     Ok(())
                 }
             }
         })?;
-        let extra = [
-            ("odometry.invalid_steps", out.invalid),
-            ("matcher.errors", errors),
-        ];
-        health.tick(&[&tracks, &out.odometry, &out.trajectory], &extra)?;
-        if tracks.finished() || !running {
-            out.finish()?;
-            health.report(&[&tracks, &out.odometry, &out.trajectory], &extra)?;
-            tracing::info!("{} poses ({} invalid steps)", out.frames, out.invalid);
-            return Ok(());
-        }
+        Ok(())
     }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        self.poses.finish()
+    }
+}
+
+impl Counters for IcpMatching<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.poses.counters(out);
+        out.push(("matcher.errors".into(), self.errors));
+    }
+}
+
+/// Seed 001: range-azimuth maps and keypoints → grid search. The DSP publishes a frame's map
+/// and keypoints on two topics: they are paired by stamp.
+struct GridMatching<'a> {
+    radar_config: &'a RadarConfigWatch,
+    maps: &'a TopicSubscriber<RangeAzimuth>,
+    keypoints: &'a TopicSubscriber<Keypoints>,
+    cfg: GridOdometryConfig,
+    grid: Option<GridOdometry>,
+    poses: PoseStream,
+    pending_maps: VecDeque<(RangeAzimuthHeader, Vec<f32>)>,
+    pending_keypoints: VecDeque<(u64, Vec<Detection>)>,
+    spare: Vec<Vec<f32>>,
+    errors: u64,
+    unpaired: u64,
 }
 
 fn run_grid(
@@ -199,96 +306,117 @@ fn run_grid(
     let radar_config = RadarConfigWatch::new(node, ctx)?;
     let maps = TopicSubscriber::<RangeAzimuth>::new(node, &ctx.sensor, ctx.pacing)?;
     let keypoints = TopicSubscriber::<Keypoints>::new(node, &ctx.sensor, ctx.pacing)?;
-    let mut out = OdometryOut::new(node, ctx, file)?;
-    let mut health = HealthReporter::new(node, ctx)?;
-    let wakeup = Wakeup::new()?;
-    let _guards = wakeup.attach(&[
-        radar_config.listener(),
-        maps.listener(),
-        keypoints.listener(),
-    ])?;
-    ctx.mark_ready()?;
-    let mut grid: Option<GridOdometry> = None;
-    // The DSP publishes a frame's map and keypoints on two topics: pair them by stamp.
-    let mut pending_maps: VecDeque<(RangeAzimuthHeader, Vec<f32>)> = VecDeque::new();
-    let mut pending_keypoints: VecDeque<(u64, Vec<Detection>)> = VecDeque::new();
-    let mut spare: Vec<Vec<f32>> = Vec::new();
-    let (mut errors, mut unpaired) = (0u64, 0u64);
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
-        if let Some(radar) = radar_config.poll()? {
+    let mut matching = GridMatching {
+        radar_config: &radar_config,
+        maps: &maps,
+        keypoints: &keypoints,
+        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
+        cfg,
+        grid: None,
+        pending_maps: VecDeque::new(),
+        pending_keypoints: VecDeque::new(),
+        spare: Vec::new(),
+        errors: 0,
+        unpaired: 0,
+    };
+    let inputs = Inputs::new()
+        .stream(&maps)
+        .stream(&keypoints)
+        .optional(&radar_config);
+    run_service(ctx, node, inputs, &mut matching)?;
+    Ok(())
+}
+
+impl Service for GridMatching<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        if let Some(radar) = self.radar_config.poll()? {
             let m = radar.mount;
-            grid = Some(GridOdometry::new(
-                cfg.clone(),
+            self.grid = Some(GridOdometry::new(
+                self.cfg.clone(),
                 Se2::new(m.x_m, m.y_m, m.yaw_rad),
             )?);
         }
+        let (maps, keypoints) = (self.maps, self.keypoints);
         maps.drain(|h, power| {
             if !h.stream.is_end_of_stream() {
-                let mut buf = spare.pop().unwrap_or_default();
+                let mut buf = self.spare.pop().unwrap_or_default();
                 buf.clear();
                 buf.extend_from_slice(power);
-                pending_maps.push_back((*h, buf));
+                self.pending_maps.push_back((*h, buf));
             }
             Ok(())
         })?;
         keypoints.drain(|h, kps| {
             if !h.stream.is_end_of_stream() {
-                pending_keypoints.push_back((h.stream.stamp_ns, kps.to_vec()));
+                self.pending_keypoints
+                    .push_back((h.stream.stamp_ns, kps.to_vec()));
             }
             Ok(())
         })?;
-        while let (Some((mh, _)), Some((ks, _))) = (pending_maps.front(), pending_keypoints.front())
+        while let (Some((mh, _)), Some((ks, _))) =
+            (self.pending_maps.front(), self.pending_keypoints.front())
         {
             let (ms, ks) = (mh.stream.stamp_ns, *ks);
             if ms < ks {
-                unpaired += 1;
-                if let Some((_, b)) = pending_maps.pop_front() {
-                    spare.push(b);
+                self.unpaired += 1;
+                if let Some((_, b)) = self.pending_maps.pop_front() {
+                    self.spare.push(b);
                 }
                 continue;
             }
             if ks < ms {
-                unpaired += 1;
-                pending_keypoints.pop_front();
+                self.unpaired += 1;
+                self.pending_keypoints.pop_front();
                 continue;
             }
-            let (mh, power) = pending_maps.pop_front().expect("front exists");
-            let (_, kps) = pending_keypoints.pop_front().expect("front exists");
-            let Some(g) = grid.as_mut() else {
-                unpaired += 1;
-                spare.push(power);
+            let (mh, power) = self.pending_maps.pop_front().expect("front exists");
+            let (_, kps) = self.pending_keypoints.pop_front().expect("front exists");
+            let Some(g) = self.grid.as_mut() else {
+                self.unpaired += 1;
+                self.spare.push(power);
                 continue;
             };
             match g.process(&mh, &power, &kps) {
-                Ok(step) => out.frame(ms, step.as_ref().map(|s| &s.odometry))?,
+                Ok(step) => {
+                    let twist = g.twist();
+                    self.poses
+                        .frame(ms, step.as_ref().map(|s| &s.odometry), twist)?
+                }
                 Err(e) => {
-                    errors += 1;
+                    self.errors += 1;
                     tracing::warn!("frame {}: {e}", mh.stream.seq);
                 }
             }
-            spare.push(power);
+            self.spare.push(power);
         }
-        let (keyframes, doppler_fused) = grid
+        Ok(())
+    }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        let (keyframes, doppler_fused) = self.library_counts();
+        tracing::info!(
+            "{} errors, {keyframes} keyframes, {doppler_fused} steps with Doppler",
+            self.errors
+        );
+        self.poses.finish()
+    }
+}
+
+impl GridMatching<'_> {
+    fn library_counts(&self) -> (u64, u64) {
+        self.grid
             .as_ref()
-            .map_or((0, 0), |g| (g.keyframes(), g.doppler_fused()));
-        let extra = [
-            ("odometry.invalid_steps", out.invalid),
-            ("matcher.errors", errors),
-            ("matcher.unpaired", unpaired),
-            ("matcher.keyframes", keyframes),
-            ("matcher.doppler_fused", doppler_fused),
-        ];
-        health.tick(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
-        if (maps.finished() && keypoints.finished()) || !running {
-            out.finish()?;
-            health.report(&[&maps, &keypoints, &out.odometry, &out.trajectory], &extra)?;
-            tracing::info!(
-                "{} poses ({} invalid steps, {errors} errors, {keyframes} keyframes, {doppler_fused} with Doppler)",
-                out.frames,
-                out.invalid
-            );
-            return Ok(());
-        }
+            .map_or((0, 0), |g| (g.keyframes(), g.doppler_fused()))
+    }
+}
+
+impl Counters for GridMatching<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        let (keyframes, doppler_fused) = self.library_counts();
+        self.poses.counters(out);
+        out.push(("matcher.errors".into(), self.errors));
+        out.push(("matcher.unpaired".into(), self.unpaired));
+        out.push(("matcher.keyframes".into(), keyframes));
+        out.push(("matcher.doppler_fused".into(), doppler_fused));
     }
 }

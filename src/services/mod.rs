@@ -11,7 +11,7 @@ pub mod replay;
 mod tracker;
 
 use anyhow::{bail, Context, Result};
-use egoradar_node::{ProcessContext, TopicSubscriber};
+use egoradar_node::{Counters, Input, ProcessContext, TopicSubscriber};
 use egoradar_types::topics::RadarConfigTopic;
 use egoradar_types::RadarConfig;
 use iceoryx2::port::listener::Listener;
@@ -103,9 +103,6 @@ impl RadarConfigWatch {
             current: RefCell::new(None),
         })
     }
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        self.sub.listener()
-    }
     /// The newest configuration, if it differs from the last one returned.
     pub fn poll(&self) -> Result<Option<RadarConfig>> {
         let mut newest = None;
@@ -128,5 +125,21 @@ impl RadarConfigWatch {
             Ok(())
         })?;
         Ok(newest)
+    }
+}
+
+impl Counters for RadarConfigWatch {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.sub.counters(out);
+    }
+}
+
+impl Input for RadarConfigWatch {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.sub.listener()
+    }
+    /// The configuration is latched, it never ends.
+    fn finished(&self) -> bool {
+        false
     }
 }

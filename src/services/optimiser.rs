@@ -6,7 +6,9 @@
 //! writes the odometry before loop closure.
 
 use anyhow::{Context, Result};
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
+use egoradar_node::{
+    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher, TopicSubscriber,
+};
 use egoradar_optimiser::verify::{verify, Verification, Verified};
 use egoradar_optimiser::{
     LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
@@ -17,7 +19,6 @@ use egoradar_types::topics::{Descriptor, Keypoints, LoopClosures, Odometry, Traj
 use egoradar_types::Se2;
 use serde::Deserialize;
 use std::collections::HashMap;
-use std::time::Duration;
 
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -40,26 +41,53 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let odometry = TopicSubscriber::<Odometry>::new(&node, &ctx.sensor, ctx.pacing)?;
     let descriptors = TopicSubscriber::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing)?;
     let keypoints = TopicSubscriber::<Keypoints>::new(&node, &ctx.sensor, ctx.pacing)?;
-    let mut trajectory = TopicPublisher::<Trajectory>::new(&node, &ctx.sensor, ctx.pacing, 4096)?;
-    let mut loops_out = TopicPublisher::<LoopClosures>::new(&node, &ctx.sensor, ctx.pacing, 1)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let wakeup = Wakeup::new()?;
-    let _guards = wakeup.attach(&[
-        odometry.listener(),
-        descriptors.listener(),
-        keypoints.listener(),
-    ])?;
-    ctx.mark_ready()?;
+    let mut closing = LoopClosing {
+        run_dir: ctx.run_dir.clone(),
+        odometry: &odometry,
+        descriptors: &descriptors,
+        keypoints: &keypoints,
+        trajectory: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 4096)?,
+        loops_out: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 1)?,
+        detector: LoopDetector::new(settings.loops)?,
+        graph: Optimiser::new(settings.graph),
+        verification: settings.verification,
+        points: HashMap::new(),
+        pending_descriptors: Vec::new(),
+        candidates: 0,
+        rejected: 0,
+        accepted: 0,
+        last_stamp: 0,
+    };
+    let inputs = Inputs::new()
+        .stream(&odometry)
+        .optional(&descriptors)
+        .optional(&keypoints);
+    run_service(&ctx, &node, inputs, &mut closing)?;
+    Ok(())
+}
 
-    let mut detector = LoopDetector::new(settings.loops)?;
-    let mut graph = Optimiser::new(settings.graph);
-    let mut points: HashMap<u64, Vec<[f64; 2]>> = HashMap::new();
-    let mut pending_descriptors: Vec<(u64, Vec<f32>)> = Vec::new();
-    let (mut candidates, mut rejected, mut accepted, mut last_stamp) = (0u64, 0u64, 0u64, 0u64);
-    let mut republish = false;
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
-        keypoints.drain(|h, kps| {
+struct LoopClosing<'a> {
+    run_dir: std::path::PathBuf,
+    odometry: &'a TopicSubscriber<Odometry>,
+    descriptors: &'a TopicSubscriber<Descriptor>,
+    keypoints: &'a TopicSubscriber<Keypoints>,
+    trajectory: TopicPublisher<Trajectory>,
+    loops_out: TopicPublisher<LoopClosures>,
+    detector: LoopDetector,
+    graph: Optimiser,
+    verification: Verification,
+    points: HashMap<u64, Vec<[f64; 2]>>,
+    pending_descriptors: Vec<(u64, Vec<f32>)>,
+    candidates: u64,
+    rejected: u64,
+    accepted: u64,
+    last_stamp: u64,
+}
+
+impl Service for LoopClosing<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        let points = &mut self.points;
+        self.keypoints.drain(|h, kps| {
             if !h.stream.is_end_of_stream() {
                 points.insert(
                     h.stream.stamp_ns,
@@ -68,10 +96,12 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             }
             Ok(())
         })?;
-        odometry.drain(|h, steps| {
+        let (graph, trajectory, last_stamp) =
+            (&mut self.graph, &mut self.trajectory, &mut self.last_stamp);
+        self.odometry.drain(|h, steps| {
             for step in steps {
                 graph.add_odometry(step)?;
-                last_stamp = step.to_stamp_ns;
+                *last_stamp = step.to_stamp_ns;
                 let latest = graph.latest().unwrap_or_default();
                 trajectory.publish_with(step.to_stamp_ns, 1, |th, e| {
                     th.frame = FRAME_MAP;
@@ -83,20 +113,68 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
             }
             Ok(())
         })?;
-        descriptors.drain(|h, d| {
+        let pending = &mut self.pending_descriptors;
+        self.descriptors.drain(|h, d| {
             if !h.stream.is_end_of_stream() {
-                pending_descriptors.push((h.stream.stamp_ns, d.to_vec()));
+                pending.push((h.stream.stamp_ns, d.to_vec()));
             }
             Ok(())
         })?;
+        let mut republish = self.close_loops()?;
+        if self.graph.optimise_if_needed()?.is_some() {
+            republish = true;
+        }
+        if republish {
+            publish_full(
+                &mut self.trajectory,
+                &self.graph.trajectory(),
+                self.last_stamp,
+            )?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        self.graph.optimise()?;
+        publish_full(
+            &mut self.trajectory,
+            &self.graph.trajectory(),
+            self.last_stamp,
+        )?;
+        let write = |name: &str, text: String| -> Result<()> {
+            let p = self.run_dir.join(name);
+            std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
+        };
+        write("trajectory.tum", format_tum(&self.graph.trajectory_tum()))?;
+        write("posegraph.g2o", self.graph.to_g2o())?;
+        self.trajectory.end_of_stream(self.last_stamp)?;
+        self.loops_out.end_of_stream(self.last_stamp)?;
+        tracing::info!(
+            "{} poses, {} loop closures ({} of {} candidates rejected)",
+            self.graph.len(),
+            self.accepted,
+            self.rejected,
+            self.candidates
+        );
+        Ok(())
+    }
+}
+
+impl LoopClosing<'_> {
+    /// Offer the descriptors whose frames are in the graph to the loop detector, verify its
+    /// candidates and add the true ones to the graph. Returns whether the graph was closed.
+    fn close_loops(&mut self) -> Result<bool> {
         // A descriptor joins the history once its frame is in the graph, so loop edges always
         // find both poses.
-        let ready = pending_descriptors
+        let ready = self
+            .pending_descriptors
             .iter()
-            .take_while(|(s, _)| graph.vertex_of(*s).is_some())
+            .take_while(|(s, _)| self.graph.vertex_of(*s).is_some())
             .count();
-        for (stamp, d) in pending_descriptors.drain(..ready) {
-            let found: Vec<LoopCandidate> = match detector.push(stamp, &d) {
+        let mut closed = false;
+        let ready: Vec<_> = self.pending_descriptors.drain(..ready).collect();
+        for (stamp, d) in ready {
+            let found: Vec<LoopCandidate> = match self.detector.push(stamp, &d) {
                 Ok(c) => c,
                 Err(e) => {
                     tracing::warn!("descriptor at {stamp}: {e}");
@@ -104,25 +182,25 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                 }
             };
             for c in found {
-                candidates += 1;
+                self.candidates += 1;
                 let (Some(older), Some(newer)) = (
-                    points.get(&c.matched_stamp_ns),
-                    points.get(&c.query_stamp_ns),
+                    self.points.get(&c.matched_stamp_ns),
+                    self.points.get(&c.query_stamp_ns),
                 ) else {
-                    rejected += 1;
+                    self.rejected += 1;
                     continue;
                 };
                 let estimate = match (
-                    graph.vertex_of(c.matched_stamp_ns),
-                    graph.vertex_of(c.query_stamp_ns),
+                    self.graph.vertex_of(c.matched_stamp_ns),
+                    self.graph.vertex_of(c.query_stamp_ns),
                 ) {
                     (Some(a), Some(b)) => {
-                        let v = &graph.graph().vertices;
+                        let v = &self.graph.graph().vertices;
                         v[a].pose.inverse().compose(&v[b].pose)
                     }
                     _ => Se2::IDENTITY,
                 };
-                match verify(older, newer, estimate, &settings.verification) {
+                match verify(older, newer, estimate, &self.verification) {
                     Ok(Verified {
                         delta,
                         covariance,
@@ -138,11 +216,11 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                             dy_m: delta.y,
                             dyaw_rad: delta.yaw,
                             covariance,
-                            score: 1.0 - residual / settings.verification.max_residual_m,
+                            score: 1.0 - residual / self.verification.max_residual_m,
                         };
-                        graph.add_loop(&lc)?;
-                        loops_out.publish_copy(Default::default(), &[lc])?;
-                        accepted += 1;
+                        self.graph.add_loop(&lc)?;
+                        self.loops_out.publish_copy(Default::default(), &[lc])?;
+                        self.accepted += 1;
                         tracing::info!(
                             "loop {} -> {} (run {}, δ {:.3}) verified with {used} points: ({:.2}, {:.2}, {:.1}°), σ ({:.2} m, {:.2} m, {:.2}°)",
                             c.matched,
@@ -158,11 +236,11 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                         );
                         // Close it now, so the next candidate is checked against an
                         // estimate with this drift removed.
-                        graph.optimise()?;
-                        republish = true;
+                        self.graph.optimise()?;
+                        closed = true;
                     }
                     Err(why) => {
-                        rejected += 1;
+                        self.rejected += 1;
                         tracing::info!(
                             "loop candidate {} -> {} rejected: {why}",
                             c.matched,
@@ -172,40 +250,17 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
                 }
             }
         }
-        if graph.optimise_if_needed()?.is_some() {
-            republish = true;
-        }
-        if republish {
-            publish_full(&mut trajectory, &graph.trajectory(), last_stamp)?;
-            republish = false;
-        }
-        let extra = [
-            ("loops.candidates", candidates),
-            ("loops.rejected", rejected),
-            ("loops.accepted", accepted),
-        ];
-        health.tick(
-            &[&odometry, &descriptors, &keypoints, &trajectory, &loops_out],
-            &extra,
-        )?;
-        if odometry.finished() || !running {
-            graph.optimise()?;
-            publish_full(&mut trajectory, &graph.trajectory(), last_stamp)?;
-            let write = |name: &str, text: String| -> Result<()> {
-                let p = ctx.run_dir.join(name);
-                std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
-            };
-            write("trajectory.tum", format_tum(&graph.trajectory_tum()))?;
-            write("posegraph.g2o", graph.to_g2o())?;
-            trajectory.end_of_stream(last_stamp)?;
-            loops_out.end_of_stream(last_stamp)?;
-            health.report(
-                &[&odometry, &descriptors, &keypoints, &trajectory, &loops_out],
-                &extra,
-            )?;
-            tracing::info!("{} poses, {accepted} loop closures ({rejected} of {candidates} candidates rejected)", graph.len());
-            return Ok(());
-        }
+        Ok(closed)
+    }
+}
+
+impl Counters for LoopClosing<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.trajectory.counters(out);
+        self.loops_out.counters(out);
+        out.push(("loops.candidates".into(), self.candidates));
+        out.push(("loops.rejected".into(), self.rejected));
+        out.push(("loops.accepted".into(), self.accepted));
     }
 }
 

@@ -6,7 +6,8 @@
 use super::take_string;
 use anyhow::{anyhow, bail, Context, Result};
 use egoradar_node::{
-    now_ns, Counters, HealthReporter, Pacing, ProcessContext, TopicSubscriber, Wakeup,
+    now_ns, run_service, Counters, Ending, Input, Inputs, Pacing, ProcessContext, Service,
+    TopicSubscriber,
 };
 use egoradar_recorder::{
     element_bytes, header_bytes, ChannelId, ChannelSpec, RecorderConfig, RecorderThread,
@@ -16,17 +17,28 @@ use egoradar_types::topics::{visit_topic, Delivery, Health, Topic, TopicVisitor,
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
-use std::time::Duration;
 
 /// One recorded topic, type-erased so the recorder can hold any set of them.
-trait Recorded {
-    fn listener(&self) -> &Listener<ipc::Service>;
+trait Recorded: Input {
     /// Move every pending message into the MCAP writer.
     fn drain_into(&self, out: &RecorderThread, lossless: bool) -> Result<usize>;
     /// Whether the recorder waits for this topic's end of stream before it exits.
     fn awaits_end(&self) -> bool;
-    fn finished(&self) -> bool;
-    fn counters(&self) -> &dyn Counters;
+}
+
+impl<T: Topic> Counters for RecordedTopic<T> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.sub.counters(out);
+    }
+}
+
+impl<T: Topic> Input for RecordedTopic<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.sub.listener()
+    }
+    fn finished(&self) -> bool {
+        self.sub.finished()
+    }
 }
 
 struct RecordedTopic<T: Topic> {
@@ -37,9 +49,6 @@ struct RecordedTopic<T: Topic> {
 }
 
 impl<T: Topic> Recorded for RecordedTopic<T> {
-    fn listener(&self) -> &Listener<ipc::Service> {
-        self.sub.listener()
-    }
     fn drain_into(&self, out: &RecorderThread, lossless: bool) -> Result<usize> {
         self.sub.drain(|h, elems| {
             // End-of-stream markers are control, not data: replay makes its own.
@@ -68,12 +77,6 @@ impl<T: Topic> Recorded for RecordedTopic<T> {
     fn awaits_end(&self) -> bool {
         // Latched topics and health have no end: every process publishes health.
         T::DELIVERY == Delivery::Stream && T::NAME != Health::NAME
-    }
-    fn finished(&self) -> bool {
-        self.sub.finished()
-    }
-    fn counters(&self) -> &dyn Counters {
-        &self.sub
     }
 }
 
@@ -165,64 +168,85 @@ pub fn run(settings: Settings) -> Result<()> {
         .ok_or_else(|| anyhow!("unknown topic `{topic}` (known: {})", ALL_TOPICS.join(", ")))??;
         recorded.push(r);
     }
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let wakeup = Wakeup::new()?;
-    let listeners: Vec<_> = recorded.iter().map(|r| r.listener()).collect();
-    let _guards = wakeup.attach(&listeners)?;
-    ctx.mark_ready()?;
     tracing::info!(
         "recording {} to {}",
         topics.join(", "),
         output_dir.display()
     );
+    let inputs = recorded.iter().fold(Inputs::new(), |inputs, r| {
+        if r.awaits_end() {
+            inputs.stream(r.as_ref())
+        } else {
+            inputs.optional(r.as_ref())
+        }
+    });
+    let mut recording = Recording {
+        recorded: &recorded,
+        out: Some(out),
+        closed: None,
+        lossless: matches!(ctx.pacing, Pacing::Lossless { .. }),
+    };
+    run_service(&ctx, &node, inputs, &mut recording)?;
+    Ok(())
+}
 
-    let lossless = matches!(ctx.pacing, Pacing::Lossless { .. });
-    let awaited = recorded.iter().filter(|r| r.awaits_end()).count();
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
-        for r in &recorded {
-            r.drain_into(&out, lossless)?;
+struct Recording<'a> {
+    recorded: &'a [Box<dyn Recorded>],
+    /// Until the recording is closed.
+    out: Option<RecorderThread>,
+    /// The writer's counters when it closed, for the last health report.
+    closed: Option<egoradar_recorder::RecorderStats>,
+    lossless: bool,
+}
+
+impl Service for Recording<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        if let Some(out) = &self.out {
+            for r in self.recorded {
+                r.drain_into(out, self.lossless)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, why: Ending) -> Result<()> {
+        let Some(out) = self.out.take() else {
+            return Ok(());
+        };
+        match why {
+            Ending::EndOfStream => tracing::info!("every recorded stream ended"),
+            Ending::Stopped => tracing::info!("stop requested: closing the recording"),
         }
         let stats = out.stats();
-        let sources: Vec<&dyn Counters> = recorded.iter().map(|r| r.counters()).collect();
-        health.tick(
-            &sources,
-            &[
-                ("mcap.messages", stats.messages),
-                ("mcap.queue_full", stats.queue_full_drops),
-                ("foxglove.messages", stats.foxglove_messages),
-                ("foxglove.errors", stats.foxglove_errors),
-                ("foxglove.shed", stats.foxglove_shed),
-            ],
-        )?;
-        if !running {
-            tracing::info!("stop requested: closing the recording");
-            break;
-        }
-        if awaited > 0
-            && recorded
+        self.closed = Some(stats);
+        let files = out.finish()?;
+        tracing::info!(
+            "wrote {} messages ({} bytes) and {} Foxglove messages ({} not convertible, {} shed) to {}",
+            stats.messages,
+            stats.bytes,
+            stats.foxglove_messages,
+            stats.foxglove_errors,
+            stats.foxglove_shed,
+            files
                 .iter()
-                .filter(|r| r.awaits_end())
-                .all(|r| r.finished())
-        {
-            tracing::info!("every recorded stream ended");
-            break;
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        Ok(())
+    }
+}
+
+impl Counters for Recording<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        if let Some(stats) = self.out.as_ref().map(|o| o.stats()).or(self.closed) {
+            out.extend([
+                ("mcap.messages".to_string(), stats.messages),
+                ("mcap.queue_full".to_string(), stats.queue_full_drops),
+                ("foxglove.messages".to_string(), stats.foxglove_messages),
+                ("foxglove.errors".to_string(), stats.foxglove_errors),
+                ("foxglove.shed".to_string(), stats.foxglove_shed),
+            ]);
         }
     }
-    let stats = out.stats();
-    let files = out.finish()?;
-    tracing::info!(
-        "wrote {} messages ({} bytes) and {} Foxglove messages ({} not convertible, {} shed) to {}",
-        stats.messages,
-        stats.bytes,
-        stats.foxglove_messages,
-        stats.foxglove_errors,
-        stats.foxglove_shed,
-        files
-            .iter()
-            .map(|f| f.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    Ok(())
 }

@@ -1,13 +1,16 @@
 //! tracker: detections to confirmed Kalman tracks (seed 000). Its defaults come from the radar
 //! (measurement noise from range and angle resolution); the launch section overrides them.
+//! It keeps no checkpoint: a restarted tracker starts cold, with new track ids, which the
+//! matcher meets with a fallback step, not a bad one.
 
 use super::{overlay, RadarConfigWatch};
 use anyhow::{Context, Result};
-use egoradar_node::{HealthReporter, ProcessContext, TopicPublisher, TopicSubscriber, Wakeup};
+use egoradar_node::{
+    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher, TopicSubscriber,
+};
 use egoradar_tracker::{Tracker, TrackerConfig};
-use egoradar_types::msg::FLAG_INVALID;
+use egoradar_types::msg::{Track, FLAG_INVALID};
 use egoradar_types::topics::{Detections, Tracks};
-use std::time::Duration;
 
 pub struct Settings {
     overrides: toml::Table,
@@ -26,28 +29,48 @@ pub fn run(settings: Settings) -> Result<()> {
     let node = ctx.domain.node(&ctx.process)?;
     let radar_config = RadarConfigWatch::new(&node, &ctx)?;
     let detections = TopicSubscriber::<Detections>::new(&node, &ctx.sensor, ctx.pacing)?;
-    let mut tracks = TopicPublisher::<Tracks>::new(&node, &ctx.sensor, ctx.pacing, 128)?;
-    let mut health = HealthReporter::new(&node, &ctx)?;
-    let wakeup = Wakeup::new()?;
-    let _guards = wakeup.attach(&[detections.listener(), radar_config.listener()])?;
-    ctx.mark_ready()?;
+    let mut tracking = Tracking {
+        settings,
+        radar_config: &radar_config,
+        detections: &detections,
+        tracks: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 128)?,
+        tracker: None,
+        out: Vec::new(),
+        skipped: 0,
+        errors: 0,
+        last_stamp: 0,
+    };
+    let inputs = Inputs::new().stream(&detections).optional(&radar_config);
+    run_service(&ctx, &node, inputs, &mut tracking)?;
+    Ok(())
+}
 
-    let mut tracker: Option<Tracker> = None;
-    let mut out = Vec::new();
-    let (mut skipped, mut errors, mut last_stamp) = (0u64, 0u64, 0u64);
-    loop {
-        let running = wakeup.wait(Duration::from_secs(1))?;
-        if let Some(radar) = radar_config.poll()? {
-            let cfg = overlay(&TrackerConfig::from_radar(&radar), &settings.overrides)?;
-            tracker = Some(Tracker::new(cfg)?);
+struct Tracking<'a> {
+    settings: Settings,
+    radar_config: &'a RadarConfigWatch,
+    detections: &'a TopicSubscriber<Detections>,
+    tracks: TopicPublisher<Tracks>,
+    tracker: Option<Tracker>,
+    out: Vec<Track>,
+    skipped: u64,
+    errors: u64,
+    last_stamp: u64,
+}
+
+impl Service for Tracking<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        if let Some(radar) = self.radar_config.poll()? {
+            let cfg = overlay(&TrackerConfig::from_radar(&radar), &self.settings.overrides)?;
+            self.tracker = Some(Tracker::new(cfg)?);
         }
+        let detections = self.detections;
         detections.drain(|h, dets| {
             if h.stream.is_end_of_stream() {
                 return Ok(());
             }
-            last_stamp = h.stream.stamp_ns;
-            let Some(t) = tracker.as_mut() else {
-                skipped += 1;
+            self.last_stamp = h.stream.stamp_ns;
+            let Some(t) = self.tracker.as_mut() else {
+                self.skipped += 1;
                 return Ok(());
             };
             // A frame the DSP flagged is not evidence: predict only.
@@ -56,40 +79,38 @@ pub fn run(settings: Settings) -> Result<()> {
             } else {
                 dets
             };
-            match t.update_into(h.stream.stamp_ns, usable, None, &mut out) {
-                Ok(_) => {}
-                Err(e) => {
-                    errors += 1;
-                    tracing::warn!("frame {}: {e}", h.stream.seq);
-                    out.clear();
-                }
+            if let Err(e) = t.update_into(h.stream.stamp_ns, usable, None, &mut self.out) {
+                self.errors += 1;
+                tracing::warn!("frame {}: {e}", h.stream.seq);
+                self.out.clear();
             }
             let flags = h.stream.flags;
-            let turn = tracker.as_ref().and_then(|t| t.last_estimated_turn());
-            tracks.publish_with(h.stream.stamp_ns, out.len(), |th, e| {
-                th.stream.flags = flags;
-                if let Some(t) = turn {
-                    th.turn_rad = t.yaw_rad;
-                    th.turn_since_stamp_ns = t.since_stamp_ns;
-                    th.turn_support = t.support;
-                }
-                e.copy_from_slice(&out);
-                Ok(())
-            })?;
-            Ok(())
+            let turn = t.last_estimated_turn();
+            let out = &self.out;
+            self.tracks
+                .publish_with(h.stream.stamp_ns, out.len(), |th, e| {
+                    th.stream.flags = flags;
+                    if let Some(t) = turn {
+                        th.turn_rad = t.yaw_rad;
+                        th.turn_since_stamp_ns = t.since_stamp_ns;
+                        th.turn_support = t.support;
+                    }
+                    e.copy_from_slice(out);
+                    Ok(())
+                })
         })?;
-        let extra = [
-            ("detections.before_config", skipped),
-            ("tracker.errors", errors),
-        ];
-        health.tick(&[&detections, &tracks], &extra)?;
-        if detections.finished() {
-            tracks.end_of_stream(last_stamp)?;
-            health.report(&[&detections, &tracks], &extra)?;
-            return Ok(());
-        }
-        if !running {
-            return Ok(());
-        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        self.tracks.end_of_stream(self.last_stamp)
+    }
+}
+
+impl Counters for Tracking<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.tracks.counters(out);
+        out.push(("detections.before_config".into(), self.skipped));
+        out.push(("tracker.errors".into(), self.errors));
     }
 }

@@ -613,6 +613,26 @@ impl<R: Read> Dca1000Reader<R> {
         Ok(Some(read))
     }
 
+    /// Skip the next `n` frames unread (a restarted capture resuming at its next frame).
+    /// Returns how many whole frames there were to skip; at the end of the capture, fewer.
+    pub fn skip_frames(&mut self, n: u64) -> Result<u64, BinError> {
+        let fb = self.layout.frame_bytes() as u64;
+        let want = n * fb;
+        let skipped = std::io::copy(&mut (&mut self.reader).take(want), &mut std::io::sink())
+            .map_err(|e| BinError::Io {
+                file: self.name.clone(),
+                offset: self.offset,
+                reason: e.to_string(),
+            })?;
+        let frames = skipped / fb;
+        self.offset += skipped;
+        self.next += frames;
+        if skipped < want {
+            self.done = true;
+        }
+        Ok(frames)
+    }
+
     /// Iterate frames as owned cubes.
     pub fn frames(self) -> Frames<R> {
         Frames { reader: self }

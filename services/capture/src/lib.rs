@@ -27,6 +27,7 @@ pub mod phasor;
 pub mod scene;
 pub mod scenes;
 pub mod signal;
+pub mod source;
 pub mod ti_cfg;
 pub mod trajectory;
 

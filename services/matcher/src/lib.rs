@@ -26,4 +26,6 @@ pub use icp_odometry::{
     TrackerTurnConfig,
 };
 pub use keyframe::KeyframeConfig;
-pub use odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
+pub use odometry::{
+    Continuation, Odometry, OdometryConfig, OdometryOutput, PoseCheckpoint, StepEstimate, Twist,
+};

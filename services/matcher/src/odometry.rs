@@ -3,7 +3,7 @@
 //! in for invalid steps with a constant-velocity fallback. Method-agnostic: ICP and the grid
 //! search feed the same integrator.
 
-use egoradar_types::msg::{OdometryStep, FLAG_FALLBACK, FLAG_INVALID};
+use egoradar_types::msg::{OdometryStep, FLAG_FALLBACK, FLAG_GAP, FLAG_INVALID};
 use egoradar_types::Se2;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
@@ -373,5 +373,160 @@ mod tests {
             prop_assert!(close(&composed, &between, 1e-9), "{composed:?} vs {between:?}");
             prop_assert!(odo.pose_covariance().iter().all(|c| c.is_finite()));
         }
+    }
+}
+
+/// What a matcher needs to continue its trajectory after a restart: the last pose it
+/// published, with its covariance and the platform's velocity then.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseCheckpoint {
+    pub stamp_ns: u64,
+    /// (x, y, yaw) in `odom`.
+    pub pose: [f64; 3],
+    /// Row-major covariance of the pose.
+    pub covariance: [f64; 9],
+    /// (vx, vy, yaw rate) in `base_link`, if a valid step had measured it.
+    pub twist: Option<[f64; 3]>,
+    /// Poses published so far (the next pose's index in the trajectory).
+    pub poses: u64,
+}
+
+/// Places a (possibly restarted) matcher's poses in one continuous `odom`. A fresh matcher's
+/// poses pass through unchanged. A resumed one bridges the frames it missed with a
+/// constant-velocity step from the checkpoint (flagged invalid, fallback and gap), and its new
+/// odometry, which starts again at the identity, is composed after that bridged pose.
+#[derive(Debug, Clone)]
+pub struct Continuation {
+    origin: Se2,
+    origin_cov: Matrix3<f64>,
+    /// Until the first frame after a restart: the integrator that bridges the gap.
+    bridge: Option<(Odometry, u64)>,
+}
+
+impl Continuation {
+    pub fn fresh() -> Self {
+        Self {
+            origin: Se2::IDENTITY,
+            origin_cov: Matrix3::zeros(),
+            bridge: None,
+        }
+    }
+
+    pub fn resume(cfg: &OdometryConfig, cp: &PoseCheckpoint) -> Self {
+        let [x, y, yaw] = cp.pose;
+        let mut odo = Odometry::with_initial_pose(cfg.clone(), Se2::new(x, y, yaw));
+        odo.pose_cov = Matrix3::from_row_slice(&cp.covariance);
+        odo.last_twist = cp.twist.map(|[vx_mps, vy_mps, yaw_rate_rps]| Twist {
+            vx_mps,
+            vy_mps,
+            yaw_rate_rps,
+        });
+        Self {
+            bridge: Some((odo, cp.stamp_ns)),
+            ..Self::fresh()
+        }
+    }
+
+    /// The pose of a frame the matcher could not match (its first): the origin of `odom` for
+    /// a fresh matcher (`None`), the bridged step across the gap for a resumed one.
+    pub fn first_frame(&mut self, stamp_ns: u64) -> Option<OdometryOutput> {
+        let (mut odo, from_stamp_ns) = self.bridge.take()?;
+        let mut out = odo.integrate(&StepEstimate {
+            from_stamp_ns,
+            to_stamp_ns: stamp_ns.max(from_stamp_ns),
+            step: Se2::IDENTITY,
+            covariance: Matrix3::zeros(),
+            points_used: 0,
+            residual: 0.0,
+            method: 0,
+            valid: false,
+        });
+        out.flags |= FLAG_GAP;
+        self.origin = out.pose;
+        self.origin_cov = out.pose_covariance;
+        Some(out)
+    }
+
+    /// A matched step of the current instance, placed after the origin.
+    pub fn place(&self, out: &OdometryOutput) -> OdometryOutput {
+        let (pose, pose_covariance) = compose_with_covariance(
+            self.origin,
+            &self.origin_cov,
+            out.pose,
+            &out.pose_covariance,
+        );
+        let mut placed = *out;
+        placed.pose = pose;
+        placed.pose_covariance = pose_covariance;
+        placed.step.x_m = pose.x;
+        placed.step.y_m = pose.y;
+        placed.step.yaw_rad = pose.yaw;
+        placed
+    }
+}
+
+#[cfg(test)]
+mod continuation_tests {
+    use super::*;
+
+    fn step(from: u64, to: u64, x: f64, yaw: f64) -> StepEstimate {
+        StepEstimate {
+            from_stamp_ns: from,
+            to_stamp_ns: to,
+            step: Se2::new(x, 0.0, yaw),
+            covariance: Matrix3::from_diagonal_element(1e-6),
+            points_used: 10,
+            residual: 0.0,
+            method: 0,
+            valid: true,
+        }
+    }
+
+    #[test]
+    fn a_resumed_matcher_bridges_the_gap_at_constant_velocity_and_continues_from_there() {
+        // Before the crash: 0.1 m and 0.01 rad per 100 ms frame, last pose at 1 s.
+        let mut before = Odometry::new(OdometryConfig::default());
+        let mut last = None;
+        for k in 0..10u64 {
+            last = Some(before.integrate(&step(k * 100_000_000, (k + 1) * 100_000_000, 0.1, 0.01)));
+        }
+        let last = last.unwrap();
+        let tw = before.twist().unwrap();
+        let cov = last.pose_covariance;
+        let cp = PoseCheckpoint {
+            stamp_ns: 1_000_000_000,
+            pose: [last.pose.x, last.pose.y, last.pose.yaw],
+            covariance: std::array::from_fn(|i| cov[(i / 3, i % 3)]),
+            twist: Some([tw.vx_mps, tw.vy_mps, tw.yaw_rate_rps]),
+            poses: 11,
+        };
+        // Three frames lost: the new instance's first frame is at 1.4 s.
+        let mut cont = Continuation::resume(&OdometryConfig::default(), &cp);
+        let bridged = cont.first_frame(1_400_000_000).unwrap();
+        assert_eq!(bridged.flags, FLAG_INVALID | FLAG_FALLBACK | FLAG_GAP);
+        let expected = last.pose.compose(&Se2::new(0.4, 0.0, 0.04));
+        assert!((bridged.pose.x - expected.x).abs() < 1e-9);
+        assert!((bridged.pose.y - expected.y).abs() < 1e-9);
+        assert!((bridged.pose.yaw - expected.yaw).abs() < 1e-9);
+        // The gap costs uncertainty.
+        assert!(bridged.pose_covariance[(0, 0)] > cov[(0, 0)]);
+        // The new odometry starts at the identity; its poses are placed after the bridge.
+        let mut after = Odometry::new(OdometryConfig::default());
+        let o = cont.place(&after.integrate(&step(1_400_000_000, 1_500_000_000, 0.1, 0.01)));
+        let expected = bridged.pose.compose(&Se2::new(0.1, 0.0, 0.01));
+        assert!((o.pose.x - expected.x).abs() < 1e-9 && (o.pose.y - expected.y).abs() < 1e-9);
+        assert_eq!((o.step.x_m, o.step.y_m), (o.pose.x, o.pose.y));
+        assert_eq!(o.step.dx_m, 0.1);
+        // Only the first frame is bridged.
+        assert!(cont.first_frame(1_600_000_000).is_none());
+    }
+
+    #[test]
+    fn a_fresh_matcher_starts_at_the_origin_and_passes_its_poses_through() {
+        let mut cont = Continuation::fresh();
+        assert!(cont.first_frame(0).is_none());
+        let mut odo = Odometry::new(OdometryConfig::default());
+        let out = odo.integrate(&step(0, 100_000_000, 0.1, 0.0));
+        assert_eq!(cont.place(&out).pose, out.pose);
     }
 }

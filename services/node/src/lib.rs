@@ -7,15 +7,21 @@
 
 mod health;
 mod pubsub;
+mod runner;
+mod state;
 mod wakeup;
 
 pub use health::{Counters, HealthReporter};
 pub use pubsub::{TopicPublisher, TopicSubscriber};
+pub use runner::{run_service, Ending, Input, Inputs, Service, TICK};
+pub use state::{Checkpoint, STATE_DIR};
 pub use wakeup::Wakeup;
 
 use anyhow::{Context, Result};
 use egoradar_types::topics::parse_service_name;
 use iceoryx2::prelude::*;
+// The prelude's `Service` trait, under another name: `Service` here is the runner's.
+use iceoryx2::service::Service as _;
 use std::time::Duration;
 
 /// Environment variables the launcher sets for every child.

@@ -14,9 +14,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use std::cell::{Cell, RefCell};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Samples a subscriber may hold unread: enough for a producer to run a few frames ahead,
 /// few enough that a multi-megabyte cube service stays small in shared memory.
@@ -105,7 +105,28 @@ pub struct TopicPublisher<T: Topic> {
     seq: u64,
     /// Deliveries dropped because a subscriber's buffer stayed full past the deadline.
     dropped: Arc<AtomicU64>,
+    stalls: Arc<Mutex<Stalls>>,
     service: String,
+}
+
+/// Lossless delivery's view of slow subscribers (by receiver port id), kept by the
+/// backpressure handler during a send.
+#[derive(Default)]
+struct Stalls {
+    /// Let a deadline pass: dropped at once until a send finds room in their buffer.
+    stalled: HashSet<u128>,
+    /// Found full during the send in progress.
+    full_now: HashSet<u128>,
+}
+
+impl Stalls {
+    /// After a send: a stalled subscriber whose buffer had room has caught up.
+    fn settle(&mut self) -> usize {
+        let full_now = std::mem::take(&mut self.full_now);
+        let before = self.stalled.len();
+        self.stalled.retain(|id| full_now.contains(id));
+        before - self.stalled.len()
+    }
 }
 
 impl<T: Topic> TopicPublisher<T> {
@@ -125,17 +146,28 @@ impl<T: Topic> TopicPublisher<T> {
             Pacing::Lossless { deadline } => deadline,
         };
         let name = service_name(sensor, T::NAME);
+        let stalls = Arc::new(Mutex::new(Stalls::default()));
+        let handler_stalls = Arc::clone(&stalls);
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(max_elements.max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(2)
             .set_backpressure_handler(move |info: &BackpressureInfo| {
+                let mut stalls = handler_stalls.lock().unwrap_or_else(|e| e.into_inner());
+                stalls.full_now.insert(info.receiver_port_id);
+                // A subscriber that already let a deadline pass is not waited for again until
+                // it has made room: a stopped neighbour costs one deadline, not one per frame.
+                if stalls.stalled.contains(&info.receiver_port_id) {
+                    return BackpressureAction::DiscardData;
+                }
                 if info.elapsed_time < deadline {
+                    drop(stalls);
                     // Yield the core to the subscriber we are waiting for.
                     std::thread::yield_now();
                     BackpressureAction::Retry
                 } else {
+                    stalls.stalled.insert(info.receiver_port_id);
                     BackpressureAction::DiscardData
                 }
             })
@@ -153,6 +185,7 @@ impl<T: Topic> TopicPublisher<T> {
             notifier,
             seq: 0,
             dropped,
+            stalls,
             service: name,
         };
         if matches!(pacing, Pacing::Lossless { .. }) {
@@ -207,18 +240,33 @@ impl<T: Topic> TopicPublisher<T> {
         count: usize,
         fill: impl FnOnce(&mut T::Header, &mut [T::Element]) -> Result<()>,
     ) -> Result<()> {
+        self.publish_if(stamp_ns, count, |h, e| fill(h, e).map(|()| true))
+            .map(drop)
+    }
+
+    /// Like [`TopicPublisher::publish_with`], for a producer that learns only while writing
+    /// whether it has a message (a source waiting for its next frame): `fill` returns `false`
+    /// to give the loan back unsent. Returns whether a message went out.
+    pub fn publish_if(
+        &mut self,
+        stamp_ns: u64,
+        count: usize,
+        fill: impl FnOnce(&mut T::Header, &mut [T::Element]) -> Result<bool>,
+    ) -> Result<bool> {
         let mut sample = self.publisher.loan_slice(count).map_err(err(format!(
             "cannot loan {count} elements on {}",
             self.service
         )))?;
         let mut header = T::Header::default();
         header.stream_mut().stamp_ns = stamp_ns;
-        fill(&mut header, sample.payload_mut())?;
+        if !fill(&mut header, sample.payload_mut())? {
+            return Ok(false);
+        }
         let stream = header.stream_mut();
         stream.seq = self.seq;
         stream.count = count as u32;
         *sample.user_header_mut() = header;
-        self.send(sample)
+        self.send(sample).map(|()| true)
     }
 
     /// Publish a header and a copy of `elements` (for small messages).
@@ -252,7 +300,10 @@ impl<T: Topic> TopicPublisher<T> {
         let mine = end_ack_id(self.publisher.id().value());
         let start = std::time::Instant::now();
         let mut acks = 0usize;
-        while acks < expected && start.elapsed() < timeout {
+        // A subscriber that exits (its port goes) or dies (the launcher removes its node) is
+        // not waited for; one that joins now finds the end in its own time.
+        let waiting_for = || expected.min(self.subscribers());
+        while acks < waiting_for() && start.elapsed() < timeout {
             listener
                 .timed_wait(
                     |e| {
@@ -267,7 +318,7 @@ impl<T: Topic> TopicPublisher<T> {
                     self.service
                 )))?;
         }
-        if acks < expected {
+        if acks < waiting_for() {
             tracing::warn!(
                 "{}: {acks} of {expected} subscribers took the end of stream within {timeout:?}",
                 self.service
@@ -290,6 +341,17 @@ impl<T: Topic> TopicPublisher<T> {
             subscribers.saturating_sub(recipients) as u64,
             Ordering::Relaxed,
         );
+        let recovered = self
+            .stalls
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .settle();
+        if recovered > 0 {
+            tracing::info!(
+                "{}: {recovered} stalled subscriber(s) caught up, delivering to them again",
+                self.service
+            );
+        }
         self.seq += 1;
         self.notifier
             .notify_with_custom_event_id(EventId::new(EVENT_SAMPLE))
@@ -452,9 +514,26 @@ impl<T: Topic> TopicSubscriber<T> {
             .set(next_seq.values().all(|&(_, ended)| ended));
     }
 
-    /// True once every publisher seen has sent its end-of-stream message.
+    /// True once a publisher has sent its end-of-stream message and every other publisher
+    /// seen has too, or has gone (crashed: its restart publishes under a new id).
     pub fn finished(&self) -> bool {
-        self.finished.get()
+        if self.finished.get() {
+            return true;
+        }
+        let next_seq = self.next_seq.borrow();
+        if !next_seq.values().any(|&(_, ended)| ended) {
+            return false;
+        }
+        let mut live = HashSet::new();
+        self._service.dynamic_config().list_publishers(|p| {
+            live.insert(p.publisher_id.value());
+            CallbackProgression::Continue
+        });
+        let finished = next_seq
+            .iter()
+            .all(|(origin, &(_, ended))| ended || !live.contains(origin));
+        self.finished.set(finished);
+        finished
     }
     pub fn received(&self) -> u64 {
         self.received.get()

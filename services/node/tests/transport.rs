@@ -176,3 +176,165 @@ fn the_latched_configuration_reaches_a_late_joiner() {
     .unwrap();
     assert_eq!(got, Some((7, text.to_vec())));
 }
+
+#[test]
+fn a_stalled_subscriber_costs_one_deadline_then_catches_up_and_is_delivered_to_again() {
+    let d = domain("stall");
+    let deadline = Duration::from_millis(300);
+    let pacing = Pacing::Lossless { deadline };
+    let node = d.node("both").unwrap();
+    let mut publisher = TopicPublisher::<Cube>::new(&node, "r0", pacing, N).unwrap();
+    let sub = TopicSubscriber::<Cube>::new(&node, "r0", pacing).unwrap();
+    let publish = |p: &mut TopicPublisher<Cube>, k: u64| {
+        p.publish_with(k, N, |_, out| {
+            fill(k, out);
+            Ok(())
+        })
+        .unwrap()
+    };
+    // The subscriber stops reading: its buffer of 4 fills, the 5th waits one deadline, and
+    // the next 15 are dropped at once rather than waiting a deadline each.
+    let start = Instant::now();
+    for k in 0..20u64 {
+        publish(&mut publisher, k);
+    }
+    let stalled_for = start.elapsed();
+    assert!(stalled_for >= deadline, "{stalled_for:?}");
+    assert!(
+        stalled_for < deadline * 3,
+        "{stalled_for:?}: waited more than once"
+    );
+    assert_eq!(publisher.dropped(), 16);
+    // It comes back: it reads what it holds (0..4) and is delivered to again, losslessly.
+    let mut got = Vec::new();
+    sub.drain(|h, _| {
+        got.push(h.stream.seq);
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(got, vec![0, 1, 2, 3]);
+    for k in 20..23u64 {
+        publish(&mut publisher, k);
+    }
+    got.clear();
+    sub.drain(|h, _| {
+        got.push(h.stream.seq);
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(got, vec![20, 21, 22]);
+    assert_eq!(sub.missed(), 16, "the gap is counted");
+    // Full again: it gets a whole deadline again, as a new stall.
+    for k in 23..27u64 {
+        publish(&mut publisher, k);
+    }
+    let start = Instant::now();
+    publish(&mut publisher, 27);
+    assert!(start.elapsed() >= deadline);
+}
+
+/// A publisher in a thread of its own (ports stay on the thread that made them): publishes
+/// frames `frames`, then ends the stream if asked, else goes once `go` says so (its samples
+/// go with its port); returns how long the end took.
+fn publisher_thread(
+    d: &Domain,
+    name: &'static str,
+    pacing: Pacing,
+    frames: std::ops::Range<u64>,
+    end: bool,
+    go: Option<std::sync::mpsc::Receiver<()>>,
+) -> std::thread::JoinHandle<Duration> {
+    let d = d.clone();
+    std::thread::spawn(move || {
+        let node = d.node(name).unwrap();
+        let mut p = TopicPublisher::<Cube>::new(&node, "r0", pacing, N).unwrap();
+        for k in frames.clone() {
+            p.publish_with(k, N, |_, out| {
+                fill(k, out);
+                Ok(())
+            })
+            .unwrap();
+        }
+        let start = Instant::now();
+        if end {
+            p.end_of_stream(frames.end).unwrap();
+        }
+        if let Some(go) = go {
+            let _ = go.recv_timeout(Duration::from_secs(10));
+        }
+        start.elapsed()
+    })
+}
+
+/// Drain `sub` until it has finished or `timeout` passed; the frames seen.
+fn drain_until_finished(sub: &TopicSubscriber<Cube>, timeout: Duration) -> Vec<u64> {
+    let mut seen = Vec::new();
+    let start = Instant::now();
+    while !sub.finished() && start.elapsed() < timeout {
+        sub.drain(|h, _| {
+            if !h.stream.is_end_of_stream() {
+                seen.push(h.stream.stamp_ns);
+            }
+            Ok(())
+        })
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    seen
+}
+
+#[test]
+fn a_stream_ends_when_its_restarted_publisher_ends_though_the_crashed_one_never_did() {
+    let d = domain("restart");
+    let pacing = Pacing::Lossless {
+        deadline: Duration::from_secs(1),
+    };
+    let node = d.node("sub").unwrap();
+    let sub = TopicSubscriber::<Cube>::new(&node, "r0", pacing).unwrap();
+    // The first instance publishes two frames and goes without an end of stream (its port is
+    // gone, as after the launcher removed a crashed process's resources).
+    let (go, gone) = std::sync::mpsc::channel();
+    let first = publisher_thread(&d, "first", pacing, 0..2, false, Some(gone));
+    let mut seen = Vec::new();
+    let start = Instant::now();
+    while seen.len() < 2 && start.elapsed() < Duration::from_secs(10) {
+        seen.extend(drain_until_finished(&sub, Duration::from_millis(20)));
+    }
+    go.send(()).unwrap();
+    first.join().unwrap();
+    assert!(
+        !sub.finished(),
+        "a publisher that went without its end ends nothing"
+    );
+    // Its restart publishes the rest and ends the stream.
+    let second = publisher_thread(&d, "second", pacing, 2..5, true, None);
+    seen.extend(drain_until_finished(&sub, Duration::from_secs(10)));
+    assert!(
+        sub.finished(),
+        "the stream ended with the live publisher's end"
+    );
+    assert_eq!(seen, (0..5).collect::<Vec<_>>());
+    assert!(second.join().unwrap() < Duration::from_secs(2));
+}
+
+#[test]
+fn the_end_of_stream_does_not_wait_for_a_subscriber_that_has_left() {
+    let d = domain("left");
+    let pacing = Pacing::Lossless {
+        deadline: Duration::from_secs(1),
+    };
+    let node = d.node("subs").unwrap();
+    let staying = TopicSubscriber::<Cube>::new(&node, "r0", pacing).unwrap();
+    // Subscribed when the end goes out, but never reads it: it leaves instead (an evaluator
+    // that exits once the streams it needs have ended).
+    let leaving = TopicSubscriber::<Cube>::new(&node, "r0", pacing).unwrap();
+    let publisher = publisher_thread(&d, "pub", pacing, 0..3, true, None);
+    let seen = drain_until_finished(&staying, Duration::from_secs(10));
+    assert_eq!(seen, vec![0, 1, 2]);
+    drop(leaving);
+    let took = publisher.join().unwrap();
+    assert!(
+        took < Duration::from_secs(2),
+        "{took:?}: the end waited for the subscriber that left"
+    );
+}
