@@ -24,6 +24,8 @@ const RESTART_KEYS: &[&str] = &[
     "backoff_initial_s",
     "backoff_max_s",
     "stop_timeout_s",
+    "heartbeat_timeout_s",
+    "finish_timeout_s",
 ];
 const TOP_KEYS: &[&str] = &["launch", "process"];
 /// Keys of a process table read by the launcher; all others go to the service.
@@ -33,6 +35,10 @@ const RESERVED_PROCESS_NAMES: &[&str] = &["launch", "process"];
 /// Upper bound for every duration in a launch file; also keeps
 /// `Duration::from_secs_f64` far from overflow.
 const MAX_SECONDS: f64 = 7.0 * 86_400.0;
+/// Shortest heartbeat timeout a launch file may ask for: health reports come about once a
+/// second but may be 2 s apart (a loop that wakes once a second reports when a second has
+/// passed), and a lossless publisher may block 3 s on a stalled subscriber.
+pub const MIN_HEARTBEAT_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// When a process is restarted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -78,6 +84,15 @@ pub struct RestartPolicy {
     pub backoff_max: Duration,
     /// Time between SIGTERM and SIGKILL when stopping.
     pub stop_timeout: Duration,
+    /// A running process whose health reports (heartbeats) stop for this long is hung: it is
+    /// killed and then handled like a crash. `None` (`heartbeat_timeout_s = 0`): not watched.
+    pub heartbeat_timeout: Option<Duration>,
+    /// The same once the pipeline is draining (end of stream is flowing): processes then
+    /// finish without reporting (end-of-stream acknowledgements, closing the recording,
+    /// metrics and plots). Never shorter than `heartbeat_timeout` in effect (see
+    /// [`RestartPolicy::heartbeat_limit`]). `None` (`finish_timeout_s = 0`): no limit while
+    /// draining.
+    pub finish_timeout: Option<Duration>,
 }
 
 impl Default for RestartPolicy {
@@ -88,6 +103,8 @@ impl Default for RestartPolicy {
             backoff_initial: Duration::from_millis(200),
             backoff_max: Duration::from_secs(5),
             stop_timeout: Duration::from_secs(5),
+            heartbeat_timeout: Some(Duration::from_secs(5)),
+            finish_timeout: Some(Duration::from_secs(60)),
         }
     }
 }
@@ -100,6 +117,17 @@ impl RestartPolicy {
         self.backoff_initial
             .saturating_mul(1u32 << doublings)
             .min(self.backoff_max)
+    }
+
+    /// How long the process may go without a health report before it counts as hung, while
+    /// the pipeline runs or (`draining`) once end of stream is flowing; `None`: not watched.
+    pub fn heartbeat_limit(&self, draining: bool) -> Option<Duration> {
+        let running = self.heartbeat_timeout?;
+        if draining {
+            self.finish_timeout.map(|f| f.max(running))
+        } else {
+            Some(running)
+        }
     }
 }
 
@@ -755,6 +783,26 @@ fn parse_restart(
             "backoff_max_s" => policy.backoff_max = seconds(v, &field_path("backoff_max_s"), loc)?,
             "stop_timeout_s" => {
                 policy.stop_timeout = seconds(v, &field_path("stop_timeout_s"), loc)?
+            }
+            "heartbeat_timeout_s" => {
+                let p = field_path("heartbeat_timeout_s");
+                let t = seconds(v, &p, loc)?;
+                if !t.is_zero() && t < MIN_HEARTBEAT_TIMEOUT {
+                    return Err(invalid(
+                        loc,
+                        &p,
+                        format!(
+                            "{} s is too short: use 0 (not watched) or at least {} s (health reports may be 2 s apart, and a lossless publisher may block 3 s on a stalled subscriber)",
+                            t.as_secs_f64(),
+                            MIN_HEARTBEAT_TIMEOUT.as_secs_f64()
+                        ),
+                    ));
+                }
+                policy.heartbeat_timeout = (!t.is_zero()).then_some(t);
+            }
+            "finish_timeout_s" => {
+                let t = seconds(v, &field_path("finish_timeout_s"), loc)?;
+                policy.finish_timeout = (!t.is_zero()).then_some(t);
             }
             other => {
                 let mut p = path.to_vec();

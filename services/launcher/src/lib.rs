@@ -14,6 +14,8 @@
 //! backoff_initial_s = 0.2           # doubles per consecutive restart...
 //! backoff_max_s = 5.0               # ...up to this
 //! stop_timeout_s = 5.0              # SIGTERM, then SIGKILL after this
+//! heartbeat_timeout_s = 5.0         # no health report for this long: hung (0: not watched)
+//! finish_timeout_s = 60.0           # the same once end of stream is flowing (0: no limit)
 //!
 //! [process.recorder]                # one table per process; the key is its name
 //! service = "recorder"              # optional, defaults to the key
@@ -50,6 +52,21 @@
 //!   starts when any process not under `always` exits 0 (end of stream has
 //!   reached it), and from then on exit 0 is final for every process. These
 //!   restarts count against `max_restarts`; once it is used up, exit 0 is final.
+//! - hung: every process reports its health about once a second
+//!   ([`Hooks::last_heartbeat`] tells when it last did). A running process
+//!   silent for longer than its `heartbeat_timeout_s` (at least
+//!   [`MIN_HEARTBEAT_TIMEOUT`]; default 5 s, above the 3 s a lossless publisher
+//!   may block on a stalled subscriber) is hung: a line in its log, SIGKILL to
+//!   its process group, and then what a crash gets (stale resources cleaned,
+//!   restart after the backoff, or the run fails when no restart is left).
+//!   `run_summary.json` counts these in `hung_kills` and marks the exit
+//!   `hung: true` with its `heartbeat_silence_ms`. Only an instance that has
+//!   reported is watched, or a restart of a process that has reported before,
+//!   from the moment it is ready: a service that never reports is never hung.
+//!   Once the pipeline is draining, processes finish without reporting (end of
+//!   stream acknowledgements, recordings, metrics, plots): the limit is then
+//!   `finish_timeout_s` (never less than `heartbeat_timeout_s`). A process that
+//!   has exited, or is being stopped, is not watched.
 //! - readiness: a process others wait on, and any restart of a process that has
 //!   been ready before, must create its ready file within
 //!   [`RunOptions::ready_timeout`], or the run fails naming it.
@@ -69,9 +86,9 @@ mod utc;
 pub use error::{LaunchError, Location, Origin};
 pub use launch::{
     load_launch, parse_launch, LaunchFile, ProcessSpec, RestartMode, RestartPolicy, DEFAULT_SENSOR,
-    PROCESS_RESERVED_KEYS,
+    MIN_HEARTBEAT_TIMEOUT, PROCESS_RESERVED_KEYS,
 };
 pub use supervisor::{
-    default_run_dir, run, ExitRecord, FailureReason, FinalState, Hooks, NoHooks, ProcessReport,
-    RunOptions, RunOutcome, RunResult, StopHandle, POLL, STABLE_RUN,
+    default_run_dir, keep_signal_dispositions, run, ExitRecord, FailureReason, FinalState, Hooks,
+    NoHooks, ProcessReport, RunOptions, RunOutcome, RunResult, StopHandle, POLL, STABLE_RUN,
 };

@@ -1,10 +1,11 @@
 //! The supervisor: starts the processes of a launch file in order, waits for
-//! their ready files, restarts the ones that fail, and stops everything in
-//! reverse order.
+//! their ready files, restarts the ones that fail or hang, and stops everything
+//! in reverse order.
 //!
 //! It is a single-threaded loop that polls `waitpid` (through
-//! `Child::try_wait`) and the ready files every [`POLL`]: cheap, no busy loop,
-//! and no signal-safety concerns beyond the flag set by the signal handler.
+//! `Child::try_wait`), the ready files and the heartbeats
+//! ([`Hooks::last_heartbeat`]) every [`POLL`]: cheap, no busy loop, and no
+//! signal-safety concerns beyond the flag set by the signal handler.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::Write;
@@ -35,6 +36,16 @@ pub trait Hooks {
     /// Removes iceoryx2 resources of dead nodes in the run's domain. Called once
     /// before anything starts and after every crash (before the restart).
     fn cleanup_stale_resources(&self);
+
+    /// When the latest health report (heartbeat) of process `process` running as
+    /// `pid` arrived, if one has. Asked every [`POLL`] for each running process,
+    /// so it should be cheap. `None` for every process (the default) turns hung
+    /// detection off: a process is only watched once it has been heard from (see
+    /// the crate documentation).
+    fn last_heartbeat(&self, process: &str, pid: u32) -> Option<Instant> {
+        let _ = (process, pid);
+        None
+    }
 }
 
 /// [`Hooks`] that do nothing.
@@ -135,14 +146,26 @@ pub struct ExitRecord {
     pub stopped_by_launcher: bool,
     /// How long this instance ran.
     pub runtime_ms: u64,
+    /// The launcher killed it (SIGKILL) as hung: its health reports had stopped.
+    pub hung: bool,
+    /// For a hung instance: how long it had been without a health report.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub heartbeat_silence_ms: Option<u64>,
 }
 
 impl ExitRecord {
     fn describe(&self) -> String {
-        match (self.code, self.signal) {
+        let status = match (self.code, self.signal) {
             (Some(c), _) => format!("exit code {c}"),
             (None, Some(s)) => format!("signal {s} ({})", signal_name(s)),
             (None, None) => "unknown status".to_owned(),
+        };
+        match self.heartbeat_silence_ms {
+            Some(ms) if self.hung => format!(
+                "{status}, killed as hung after {:.1} s without a health report",
+                ms as f64 / 1000.0
+            ),
+            _ => status,
         }
     }
 
@@ -173,6 +196,9 @@ pub struct ProcessReport {
     pub starts: u32,
     pub restarts: u32,
     pub exits: Vec<ExitRecord>,
+    /// Instances killed as hung (health reports stopped); each is also in `exits`
+    /// with `hung: true`.
+    pub hung_kills: u32,
     /// Backoff delay applied before each restart, in seconds.
     pub backoff_s: Vec<f64>,
     pub final_state: FinalState,
@@ -183,6 +209,9 @@ pub struct ProcessReport {
 pub enum FailureReason {
     /// Failed with restarts exhausted (or with policy `never`).
     Exited { status: String, restarts: u32 },
+    /// Its health reports stopped (killed as hung) with restarts exhausted (or
+    /// with policy `never`).
+    Hung { silence: Duration, restarts: u32 },
     /// Did not create its ready file in time.
     ReadyTimeout { timeout: Duration },
     /// Could not be started at all.
@@ -200,6 +229,11 @@ impl std::fmt::Display for FailureReason {
                     "exited with {status} after {restarts} restart(s), no restart left"
                 )
             }
+            FailureReason::Hung { silence, restarts } => write!(
+                f,
+                "hung: no health report for {:.1} s, killed after {restarts} restart(s), no restart left",
+                silence.as_secs_f64()
+            ),
             FailureReason::ReadyTimeout { timeout } => write!(
                 f,
                 "not ready after {:.1} s (no ready file)",
@@ -326,6 +360,39 @@ impl Drop for SignalGuard {
     }
 }
 
+/// Runs `f`, then puts every signal's disposition back as it was before.
+///
+/// For setting up a library that installs handlers of its own on first use:
+/// iceoryx2 does (SIGINT, SIGTERM, SIGTSTP, SIGCONT, SIGUSR1 and more, the first
+/// time a WaitSet waits or shared memory is zeroed), which would take Ctrl-C
+/// away from the launcher's own handlers (or from the default). Call it before
+/// [`run`], around the first use (e.g. the health watch's first wait), from the
+/// thread that starts the run; the library's handlers are installed once only.
+pub fn keep_signal_dispositions<R>(f: impl FnOnce() -> R) -> R {
+    use nix::libc;
+    let signals: Vec<libc::c_int> = (1..libc::SIGRTMIN())
+        .filter(|&s| s != libc::SIGKILL && s != libc::SIGSTOP)
+        .collect();
+    let mut saved: Vec<(libc::c_int, libc::sigaction)> = Vec::with_capacity(signals.len());
+    for &sig in &signals {
+        // SAFETY: a query (null new action) into a zeroed struct of the right type.
+        unsafe {
+            let mut old: libc::sigaction = std::mem::zeroed();
+            if libc::sigaction(sig, std::ptr::null(), &mut old) == 0 {
+                saved.push((sig, old));
+            }
+        }
+    }
+    let out = f();
+    for (sig, old) in &saved {
+        // SAFETY: reinstating a disposition the kernel gave us for this signal.
+        unsafe {
+            libc::sigaction(*sig, old, std::ptr::null_mut());
+        }
+    }
+    out
+}
+
 fn signal_name(sig: i32) -> &'static str {
     Signal::try_from(sig).map(|s| s.as_str()).unwrap_or("?")
 }
@@ -337,7 +404,10 @@ enum State {
     Running {
         child: Child,
         since: Instant,
-        ready: bool,
+        /// When its ready file was seen.
+        ready_at: Option<Instant>,
+        /// Its latest health report (see [`Hooks::last_heartbeat`]).
+        last_beat: Option<Instant>,
     },
     Backoff {
         until: Instant,
@@ -355,6 +425,10 @@ struct Proc<'a> {
     /// Restarts since the last stable run; drives the backoff doubling.
     consecutive: u32,
     ever_ready: bool,
+    /// Some instance has sent a health report: the service reports, so a restart
+    /// that stays silent once ready is hung too.
+    ever_beat: bool,
+    hung_kills: u32,
     exits: Vec<ExitRecord>,
     backoffs: Vec<Duration>,
     log: File,
@@ -376,7 +450,10 @@ impl Proc<'_> {
     fn satisfies_dependents(&self) -> bool {
         matches!(
             self.state,
-            State::Running { ready: true, .. } | State::Finished
+            State::Running {
+                ready_at: Some(_),
+                ..
+            } | State::Finished
         )
     }
 
@@ -387,6 +464,7 @@ impl Proc<'_> {
             starts: self.starts,
             restarts: self.restarts,
             exits: self.exits.clone(),
+            hung_kills: self.hung_kills,
             backoff_s: self.backoffs.iter().map(Duration::as_secs_f64).collect(),
             final_state: match self.state {
                 State::Finished => FinalState::Finished,
@@ -469,6 +547,8 @@ pub fn run(
             restarts: 0,
             consecutive: 0,
             ever_ready: false,
+            ever_beat: false,
+            hung_kills: 0,
             exits: Vec::new(),
             backoffs: Vec::new(),
             log,
@@ -712,8 +792,11 @@ impl Supervisor<'_> {
                 _ => continue,
             };
             match polled {
-                Ok(Some(status)) => self.on_exit(i, status)?,
-                Ok(None) => self.check_ready(i)?,
+                Ok(Some(status)) => self.on_exit(i, status, None)?,
+                Ok(None) => {
+                    self.check_ready(i)?;
+                    self.check_heartbeat(i)?;
+                }
                 Err(e) => {
                     return Err(Fatal {
                         process: self.procs[i].spec.name.clone(),
@@ -770,14 +853,17 @@ impl Supervisor<'_> {
         // timeout too; otherwise only processes others wait on are.
         let enforce = self.awaited(i) || self.procs[i].ever_ready;
         let p = &mut self.procs[i];
-        let State::Running { since, ready, .. } = &mut p.state else {
+        let State::Running {
+            since, ready_at, ..
+        } = &mut p.state
+        else {
             return Ok(());
         };
-        if *ready {
+        if ready_at.is_some() {
             return Ok(());
         }
         if p.ready_path.exists() {
-            *ready = true;
+            *ready_at = Some(Instant::now());
             let after = since.elapsed();
             p.ever_ready = true;
             tracing::info!(process = %p.spec.name, after_ms = after.as_millis() as u64, "ready");
@@ -880,12 +966,111 @@ impl Supervisor<'_> {
         p.state = State::Running {
             child,
             since: Instant::now(),
-            ready: false,
+            ready_at: None,
+            last_beat: None,
         };
         Ok(())
     }
 
-    fn on_exit(&mut self, i: usize, status: ExitStatus) -> Result<(), Fatal> {
+    /// Kills a running process whose health reports have stopped for longer than
+    /// its limit ([`RestartPolicy::heartbeat_limit`]), then handles it like a crash.
+    /// Only an instance that has reported is watched, or, once an earlier instance
+    /// has, one that is ready (measured from its ready time): a service that never
+    /// reports is never taken for hung.
+    ///
+    /// [`RestartPolicy::heartbeat_limit`]: crate::RestartPolicy::heartbeat_limit
+    fn check_heartbeat(&mut self, i: usize) -> Result<(), Fatal> {
+        let draining = self.draining;
+        let hooks = self.hooks;
+        let p = &mut self.procs[i];
+        let Some(limit) = p.spec.restart.heartbeat_limit(draining) else {
+            return Ok(());
+        };
+        let State::Running {
+            child,
+            since,
+            ready_at,
+            last_beat,
+        } = &mut p.state
+        else {
+            return Ok(());
+        };
+        let (pid, since, ready_at) = (child.id(), *since, *ready_at);
+        let mut first_after = None;
+        // A report older than this instance came from an earlier process that had the pid.
+        if let Some(t) = hooks
+            .last_heartbeat(&p.spec.name, pid)
+            .filter(|t| *t >= since)
+        {
+            if last_beat.is_none_or(|l| t > l) {
+                if last_beat.is_none() {
+                    first_after = Some(t - since);
+                }
+                *last_beat = Some(t);
+            }
+        }
+        let last_beat = *last_beat;
+        if let Some(after) = first_after {
+            p.ever_beat = true;
+            p.log_line(&format!(
+                "first health report after {} ms",
+                after.as_millis()
+            ));
+        }
+        let reference = match (last_beat, ready_at) {
+            (Some(beat), _) => beat,
+            (None, Some(ready)) if p.ever_beat => ready,
+            _ => return Ok(()),
+        };
+        let silence = reference.elapsed();
+        if silence <= limit {
+            return Ok(());
+        }
+        let what = if last_beat.is_some() {
+            "no health report"
+        } else {
+            "no health report since it became ready"
+        };
+        let phase = if draining { ", draining" } else { "" };
+        tracing::warn!(
+            process = %p.spec.name,
+            pid,
+            silence_ms = silence.as_millis() as u64,
+            limit_s = limit.as_secs_f64(),
+            "hung: {what} for {:.1} s; killing it",
+            silence.as_secs_f64()
+        );
+        p.log_line(&format!(
+            "hung: {what} for {:.1} s (limit {:.1} s{phase}): SIGKILL to its process group",
+            silence.as_secs_f64(),
+            limit.as_secs_f64()
+        ));
+        let State::Running { child, .. } = &mut p.state else {
+            return Ok(());
+        };
+        kill_group(child, Signal::SIGKILL);
+        let status = match child.wait() {
+            Ok(status) => status,
+            Err(e) => {
+                return Err(Fatal {
+                    process: p.spec.name.clone(),
+                    reason: FailureReason::Supervision {
+                        message: format!("waitpid after killing a hung process failed: {e}"),
+                    },
+                })
+            }
+        };
+        self.on_exit(i, status, Some(silence))
+    }
+
+    /// `hung`: the launcher killed it as hung after this long without a health
+    /// report (see [`Supervisor::check_heartbeat`]); handled like a crash.
+    fn on_exit(
+        &mut self,
+        i: usize,
+        status: ExitStatus,
+        hung: Option<Duration>,
+    ) -> Result<(), Fatal> {
         let draining = self.draining;
         let p = &mut self.procs[i];
         let State::Running { child, since, .. } = std::mem::replace(&mut p.state, State::Pending)
@@ -895,8 +1080,14 @@ impl Supervisor<'_> {
         let runtime = since.elapsed();
         // Leftover grandchildren of a finished instance must not outlive it.
         kill_group(&child, Signal::SIGKILL);
-        let record = exit_record(status, false, runtime);
-        let ok = record.success();
+        let mut record = exit_record(status, false, runtime);
+        if let Some(silence) = hung {
+            record.hung = true;
+            record.heartbeat_silence_ms = Some(millis(silence));
+            p.hung_kills += 1;
+        }
+        // Killed as hung is a failure whatever status the kill left.
+        let ok = record.success() && hung.is_none();
         p.log_line(&format!("exited with {}", record.describe()));
         p.exits.push(record.clone());
         let policy = p.spec.restart.policy;
@@ -932,12 +1123,19 @@ impl Supervisor<'_> {
             if give_up {
                 p.state = State::Failed;
                 p.log_line("no restart left: the run fails");
-                return Err(Fatal {
-                    process: p.spec.name.clone(),
-                    reason: FailureReason::Exited {
+                let reason = match hung {
+                    Some(silence) => FailureReason::Hung {
+                        silence,
+                        restarts: p.restarts,
+                    },
+                    None => FailureReason::Exited {
                         status: record.describe(),
                         restarts: p.restarts,
                     },
+                };
+                return Err(Fatal {
+                    process: p.spec.name.clone(),
+                    reason,
                 });
             }
         }
@@ -1087,8 +1285,14 @@ fn exit_record(status: ExitStatus, stopped_by_launcher: bool, runtime: Duration)
         code: status.code(),
         signal: status.signal(),
         stopped_by_launcher,
-        runtime_ms: runtime.as_millis().min(u128::from(u64::MAX)) as u64,
+        runtime_ms: millis(runtime),
+        hung: false,
+        heartbeat_silence_ms: None,
     }
+}
+
+fn millis(d: Duration) -> u64 {
+    d.as_millis().min(u128::from(u64::MAX)) as u64
 }
 
 /// Signals the child's process group (its pgid is its pid); errors (the group

@@ -478,3 +478,83 @@ fn load_launch_reads_files_and_names_them() {
         egoradar_launcher::load_launch(&dir.path().join("missing.toml"), &[], KNOWN).unwrap_err();
     assert!(matches!(e, LaunchError::Read { .. }), "{e}");
 }
+
+#[test]
+fn heartbeat_timeouts_default_merge_override_and_are_checked() {
+    // Defaults: 5 s while running (above the 3 s a lossless publisher may block), 60 s draining.
+    let l = parse("[launch]\nname = \"x\"\n[process.dsp]\n", &[]).unwrap();
+    let r = &l.process("dsp").unwrap().restart;
+    assert_eq!(r.heartbeat_timeout, Some(Duration::from_secs(5)));
+    assert_eq!(r.finish_timeout, Some(Duration::from_secs(60)));
+    assert_eq!(r.heartbeat_limit(false), Some(Duration::from_secs(5)));
+    assert_eq!(r.heartbeat_limit(true), Some(Duration::from_secs(60)));
+
+    // [launch.restart] for everyone, a process's own table over it, `--set` over both;
+    // 0 turns the watch off (or the draining limit).
+    let text = "[launch]\nname = \"x\"\n[launch.restart]\nheartbeat_timeout_s = 8\nfinish_timeout_s = 0\n[process.dsp]\n[process.tracker]\nrestart = { heartbeat_timeout_s = 0 }\n[process.capture]\nrestart = { finish_timeout_s = 4 }\n";
+    let l = parse(text, &["dsp.restart.heartbeat_timeout_s=3.5"]).unwrap();
+    let dsp = &l.process("dsp").unwrap().restart;
+    assert_eq!(dsp.heartbeat_timeout, Some(Duration::from_secs_f64(3.5)));
+    assert_eq!(dsp.heartbeat_limit(true), None, "no limit while draining");
+    let tracker = &l.process("tracker").unwrap().restart;
+    assert_eq!(tracker.heartbeat_timeout, None);
+    assert_eq!(tracker.heartbeat_limit(false), None);
+    assert_eq!(tracker.heartbeat_limit(true), None);
+    // The draining limit is never shorter than the running one.
+    let capture = &l.process("capture").unwrap().restart;
+    assert_eq!(capture.heartbeat_limit(false), Some(Duration::from_secs(8)));
+    assert_eq!(capture.heartbeat_limit(true), Some(Duration::from_secs(8)));
+
+    // Too short to tell a hung process from a quiet one.
+    let text = "[launch]\nname = \"x\"\n[process.dsp]\nrestart = { heartbeat_timeout_s = 1.5 }\n";
+    let e = parse(text, &[]).unwrap_err();
+    assert!(
+        matches!(e, LaunchError::InvalidValue { ref field, .. } if field == "process.dsp.restart.heartbeat_timeout_s"),
+        "{e}"
+    );
+    assert_eq!(line_of(&e), Some(4), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("1.5 s is too short") && msg.contains("at least 3 s") && msg.contains("0"),
+        "{msg}"
+    );
+    let e = parse(
+        "[launch]\nname = \"x\"\n[process.dsp]\n",
+        &["dsp.restart.heartbeat_timeout_s=2"],
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e.location().map(|l| &l.origin), Some(Origin::Override(_))),
+        "{e}"
+    );
+    for bad in ["\"5\"", "-1", "true"] {
+        let text = format!(
+            "[launch]\nname = \"x\"\n[launch.restart]\nheartbeat_timeout_s = {bad}\n[process.dsp]\n"
+        );
+        let e = parse(&text, &[]).unwrap_err();
+        assert!(
+            matches!(e, LaunchError::InvalidValue { ref field, .. } if field == "launch.restart.heartbeat_timeout_s"),
+            "{bad}: {e}"
+        );
+    }
+    let e = parse(
+        "[launch]\nname = \"x\"\n[launch.restart]\nfinish_timeout_s = -2\n[process.dsp]\n",
+        &[],
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, LaunchError::InvalidValue { ref field, .. } if field == "launch.restart.finish_timeout_s"),
+        "{e}"
+    );
+    // Listed among the keys a restart table takes.
+    let e = parse(
+        "[launch]\nname = \"x\"\n[process.dsp]\nrestart = { heartbeat_s = 5 }\n",
+        &[],
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("heartbeat_timeout_s, finish_timeout_s"),
+        "{e}"
+    );
+}

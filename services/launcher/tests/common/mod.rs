@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use egoradar_launcher::{parse_launch, Hooks, LaunchFile, RunOptions};
 
@@ -23,6 +23,13 @@ for dep in $(get expect_ready); do
   [ -e "$EGORADAR_RUN_DIR/run/$dep.ready" ] || { echo "dependency $dep is not ready" >&2; exit 9; }
 done
 ready() { if [ -n "$delay" ]; then sleep "$delay"; fi; touch "$EGORADAR_READY_FILE"; }
+# A health report: the file's modification time (see `FileHeartbeats`).
+beat() { mkdir -p "$EGORADAR_RUN_DIR/beats"; touch "$EGORADAR_RUN_DIR/beats/$EGORADAR_PROCESS.$$"; }
+# Reports every 0.2 s for about $1 seconds.
+beat_for() { n=$(awk "BEGIN { print int($1 / 0.2 + 0.5) }"); i=0; while [ "$i" -lt "$n" ]; do beat; sleep 0.2; i=$((i + 1)); done; }
+# Three reports, then stopped like `kill -STOP` from outside: alive, silent.
+hang() { beat_for 0.6; echo "hanging" >&2; kill -STOP $$; }
+first_time() { m="$EGORADAR_RUN_DIR/$EGORADAR_PROCESS.$1"; [ ! -e "$m" ] && touch "$m"; }
 case "$mode" in
   exit0) ready; sleep "${run_s:-0}"; echo "done"; exit 0 ;;
   crash_once)
@@ -40,6 +47,19 @@ case "$mode" in
     echo $! > "$EGORADAR_RUN_DIR/$EGORADAR_PROCESS.grandchild"
     ready; while :; do sleep 0.05; done ;;
   never_ready) sleep 30 ;;
+  beat) ready; beat_for "${run_s:-1}"; exit 0 ;;
+  hang_once)
+    ready
+    if first_time hung; then hang; fi
+    beat_for "${run_s:-1}"; exit 0 ;;
+  hang_then_mute)
+    # Hangs; its restarts are ready but never report.
+    ready
+    if first_time hung; then hang; fi
+    while :; do sleep 0.05; done ;;
+  finish)
+    # Reports while running, then finishes silently for finish_s (metrics, plots...).
+    ready; beat_for "${run_s:-1}"; sleep "$(get finish_s)"; echo "finished"; exit 0 ;;
   *) echo "unknown mode '$mode'" >&2; exit 65 ;;
 esac
 "#;
@@ -88,6 +108,41 @@ impl Hooks for CountingHooks {
 impl CountingHooks {
     pub fn count(&self) -> usize {
         self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// Heartbeats from the fake program's `beat`: the modification time of
+/// `<run_dir>/beats/<process>.<pid>`. Counts cleanups like [`CountingHooks`].
+pub struct FileHeartbeats {
+    pub run_dir: PathBuf,
+    pub cleanups: AtomicUsize,
+}
+
+impl FileHeartbeats {
+    pub fn new(opts: &RunOptions) -> Self {
+        FileHeartbeats {
+            run_dir: opts.run_dir.clone(),
+            cleanups: AtomicUsize::new(0),
+        }
+    }
+
+    pub fn cleanups(&self) -> usize {
+        self.cleanups.load(Ordering::SeqCst)
+    }
+}
+
+impl Hooks for FileHeartbeats {
+    fn cleanup_stale_resources(&self) {
+        self.cleanups.fetch_add(1, Ordering::SeqCst);
+    }
+
+    fn last_heartbeat(&self, process: &str, pid: u32) -> Option<Instant> {
+        let path = self.run_dir.join("beats").join(format!("{process}.{pid}"));
+        let modified = std::fs::metadata(path).ok()?.modified().ok()?;
+        let age = SystemTime::now()
+            .duration_since(modified)
+            .unwrap_or_default();
+        Instant::now().checked_sub(age)
     }
 }
 
