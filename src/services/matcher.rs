@@ -121,14 +121,16 @@ impl PoseStream {
         out: Option<&OdometryOutput>,
         twist: Option<Twist>,
     ) -> Result<()> {
-        if self.last.is_some_and(|l| stamp <= l.stamp_ns) {
-            self.stale += 1;
-            return Ok(());
-        }
         let placed = match out {
             Some(o) => Some(self.continuation.place(o)),
             None => self.continuation.first_frame(stamp),
         };
+        if self.last.is_some_and(|l| stamp <= l.stamp_ns) {
+            // Published before the restart (the resumed matcher takes its last frame back from
+            // the history to match the next one against).
+            self.stale += 1;
+            return Ok(());
+        }
         let pose = match &placed {
             Some(o) => {
                 if o.flags & FLAG_INVALID != 0 {
@@ -182,6 +184,12 @@ impl PoseStream {
         self.checkpoint.save(&cp)?;
         self.last = Some(cp);
         Ok(())
+    }
+
+    /// Whether the matcher should take a frame: not one older than the last pose published
+    /// before a restart (the one at that pose it takes, to match the next against).
+    fn wants(&self, stamp: u64) -> bool {
+        self.last.is_none_or(|l| stamp >= l.stamp_ns)
     }
 
     fn poses(&self) -> u64 {
@@ -244,7 +252,7 @@ impl Service for IcpMatching<'_> {
     fn on_wake(&mut self) -> Result<()> {
         let tracks = self.tracks;
         tracks.drain(|h, ts| {
-            if h.stream.is_end_of_stream() {
+            if h.stream.is_end_of_stream() || !self.poses.wants(h.stream.stamp_ns) {
                 return Ok(());
             }
             let turn = h
@@ -371,6 +379,10 @@ impl Service for GridMatching<'_> {
             }
             let (mh, power) = self.pending_maps.pop_front().expect("front exists");
             let (_, kps) = self.pending_keypoints.pop_front().expect("front exists");
+            if !self.poses.wants(ms) {
+                self.spare.push(power);
+                continue;
+            }
             let Some(g) = self.grid.as_mut() else {
                 self.unpaired += 1;
                 self.spare.push(power);

@@ -89,7 +89,8 @@ struct Subscribe<'a> {
 impl TopicVisitor for Subscribe<'_> {
     type Output = Result<Box<dyn Recorded>>;
     fn visit<T: Topic>(self) -> Self::Output {
-        let sub = TopicSubscriber::<T>::new(self.node, &self.ctx.sensor, self.ctx.pacing)?;
+        // Not the history: a restarted recorder must not write it into its new file again.
+        let sub = TopicSubscriber::<T>::from_now_on(self.node, &self.ctx.sensor, self.ctx.pacing)?;
         let channel = self
             .out
             .add_channel(&ChannelSpec::for_topic::<T>(&self.ctx.sensor))?;

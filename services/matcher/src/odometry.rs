@@ -428,12 +428,19 @@ impl Continuation {
     }
 
     /// The pose of a frame the matcher could not match (its first): the origin of `odom` for
-    /// a fresh matcher (`None`), the bridged step across the gap for a resumed one.
+    /// a fresh matcher (`None`); for a resumed one, the checkpoint's own frame (taken back from
+    /// the history: `None`, nothing new, and the poses go on from it without a gap) or the
+    /// bridged step across the gap to a later one.
     pub fn first_frame(&mut self, stamp_ns: u64) -> Option<OdometryOutput> {
         let (mut odo, from_stamp_ns) = self.bridge.take()?;
+        if stamp_ns <= from_stamp_ns {
+            self.origin = odo.pose();
+            self.origin_cov = odo.pose_covariance();
+            return None;
+        }
         let mut out = odo.integrate(&StepEstimate {
             from_stamp_ns,
-            to_stamp_ns: stamp_ns.max(from_stamp_ns),
+            to_stamp_ns: stamp_ns,
             step: Se2::IDENTITY,
             covariance: Matrix3::zeros(),
             points_used: 0,
@@ -519,6 +526,25 @@ mod continuation_tests {
         assert_eq!(o.step.dx_m, 0.1);
         // Only the first frame is bridged.
         assert!(cont.first_frame(1_600_000_000).is_none());
+    }
+
+    #[test]
+    fn a_resumed_matcher_that_takes_its_last_frame_back_goes_on_without_a_gap() {
+        let cp = PoseCheckpoint {
+            stamp_ns: 1_000_000_000,
+            pose: [2.0, 1.0, 0.5],
+            covariance: [0.0; 9],
+            twist: Some([1.0, 0.0, 0.1]),
+            poses: 11,
+        };
+        let mut cont = Continuation::resume(&OdometryConfig::default(), &cp);
+        // The checkpoint's frame, from the history: nothing new to publish.
+        assert!(cont.first_frame(1_000_000_000).is_none());
+        let mut odo = Odometry::new(OdometryConfig::default());
+        let o = cont.place(&odo.integrate(&step(1_000_000_000, 1_100_000_000, 0.1, 0.0)));
+        let expected = Se2::new(2.0, 1.0, 0.5).compose(&Se2::new(0.1, 0.0, 0.0));
+        assert!((o.pose.x - expected.x).abs() < 1e-12 && (o.pose.y - expected.y).abs() < 1e-12);
+        assert_eq!(o.flags, 0, "a measured step, not a bridge");
     }
 
     #[test]

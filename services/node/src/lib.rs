@@ -11,8 +11,8 @@ mod runner;
 mod state;
 mod wakeup;
 
-pub use health::{Counters, HealthReporter};
-pub use pubsub::{TopicPublisher, TopicSubscriber};
+pub use health::{mark_progress, Counters, HealthReporter};
+pub use pubsub::{depth_of, Depth, TopicPublisher, TopicSubscriber};
 pub use runner::{run_service, Ending, Input, Inputs, Service, TICK};
 pub use state::{Checkpoint, STATE_DIR};
 pub use wakeup::Wakeup;
@@ -48,7 +48,10 @@ pub enum Pacing {
 }
 
 impl Pacing {
-    pub const DEFAULT_LOSSLESS_DEADLINE: Duration = Duration::from_secs(3);
+    /// Long enough for a neighbour stopped for seconds (a debugger, SIGSTOP) to come back, or
+    /// for the launcher to find it hung and restart it (a heartbeat timeout of 5 s): offline
+    /// runs lose nothing to either. A dead neighbour is no wait at all: its port goes with it.
+    pub const DEFAULT_LOSSLESS_DEADLINE: Duration = Duration::from_secs(10);
 
     pub fn parse(text: &str) -> Result<Self> {
         match text {

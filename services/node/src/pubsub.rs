@@ -18,10 +18,49 @@ use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-/// Samples a subscriber may hold unread: enough for a producer to run a few frames ahead,
-/// few enough that a multi-megabyte cube service stays small in shared memory.
-const SUBSCRIBER_BUFFER: usize = 4;
 const MAX_SUBSCRIBERS: usize = 8;
+
+/// How many samples of a topic a subscriber may hold unread (`buffer`) and the publisher keeps
+/// for subscribers that join or rejoin (`history`, at most the buffer: iceoryx2 delivers it
+/// into the buffer). The history is what a restarted or stalled consumer takes back; the
+/// buffer lets one that stops for a while catch up without loss. Points and poses are small
+/// and get seconds of both; a multi-megabyte cube gets under a second and few subscribers,
+/// so its shared memory stays bounded (42 samples: 17 MB of wheelchair cubes, 63 MB of
+/// IWR1443 ones).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Depth {
+    pub buffer: usize,
+    pub history: usize,
+    pub subscribers: usize,
+}
+
+pub fn depth_of(topic: &str) -> Depth {
+    let d = |buffer, history, subscribers| Depth {
+        buffer,
+        history,
+        subscribers,
+    };
+    match topic {
+        // 8 frames: 0.8 s of the wheelchair radar (0.4 MB each), 1.6 s of the IWR1443 (1.5 MB):
+        // a restart's gap.
+        "cube" => d(8, 8, 4),
+        "range_azimuth" | "range_doppler" => d(16, 16, MAX_SUBSCRIBERS),
+        "config" => d(1, 1, MAX_SUBSCRIBERS),
+        "health" => d(16, 0, MAX_SUBSCRIBERS),
+        // The optimiser republishes the whole trajectory after a loop closure.
+        "trajectory" => d(32, 32, MAX_SUBSCRIBERS),
+        // Points and poses: a few kilobytes; 6.4 s at 10 Hz.
+        _ => d(64, 64, MAX_SUBSCRIBERS),
+    }
+}
+
+/// Topics whose stamps rise message by message, so that a message not newer than the last one
+/// taken is a repeat (a restarted producer's or the history's) and is skipped. Not the
+/// trajectory (`odom` and `map` share stamps), loop closures (several per frame) or health.
+fn time_ordered(topic: &str) -> bool {
+    !matches!(topic, "trajectory" | "loop_closure" | "health" | "config")
+}
+
 /// Health has one publisher per process.
 const MAX_HEALTH_PUBLISHERS: usize = 32;
 
@@ -63,14 +102,15 @@ fn open_service<T: Topic>(
     let service_name = ServiceName::new(&name).map_err(err(format!("service name {name}")))?;
     let is_health = T::NAME == Health::NAME;
     let safe_overflow = is_health || T::DELIVERY == Delivery::Latched || pacing == Pacing::Live;
+    let depth = depth_of(T::NAME);
     node.service_builder(&service_name)
         .publish_subscribe::<[T::Element]>()
         .user_header::<T::Header>()
         .enable_safe_overflow(safe_overflow)
-        .history_size(if T::DELIVERY == Delivery::Latched { 1 } else { 0 })
-        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(depth.history)
+        .subscriber_max_buffer_size(depth.buffer)
         .subscriber_max_borrowed_samples(2)
-        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_subscribers(depth.subscribers)
         .max_publishers(if is_health { MAX_HEALTH_PUBLISHERS } else { 2 })
         .max_nodes(MAX_HEALTH_PUBLISHERS + MAX_SUBSCRIBERS)
         .open_or_create()
@@ -163,6 +203,8 @@ impl<T: Topic> TopicPublisher<T> {
                 }
                 if info.elapsed_time < deadline {
                     drop(stalls);
+                    // Waiting on a neighbour is progress: the heartbeat goes on meanwhile.
+                    crate::health::mark_progress();
                     // Yield the core to the subscriber we are waiting for.
                     std::thread::yield_now();
                     BackpressureAction::Retry
@@ -385,6 +427,10 @@ impl<T: Topic> TopicPublisher<T> {
 pub struct TopicSubscriber<T: Topic> {
     _service: Service<T>,
     subscriber: Subscriber<ipc::Service, [T::Element], T::Header>,
+    /// Stamp of the newest message taken (time-ordered topics).
+    newest: Cell<Option<u64>>,
+    /// Messages skipped as not newer than the newest taken.
+    stale: Cell<u64>,
     listener: Listener<ipc::Service>,
     notifier: Notifier<ipc::Service>,
     // Cells: `drain` takes `&self` so the listener can stay attached to a WaitSet meanwhile.
@@ -397,9 +443,44 @@ pub struct TopicSubscriber<T: Topic> {
 }
 
 impl<T: Topic> TopicSubscriber<T> {
+    /// A pipeline consumer: it takes the history when it joins, so a restarted process catches
+    /// up on what it missed while it was down; what it had already (its stamps are not newer)
+    /// is skipped.
     pub fn new(node: &Node<ipc::Service>, sensor: &str, pacing: Pacing) -> Result<Self> {
         let service = open_service::<T>(node, sensor, pacing)?;
-        Self::with_service(node, sensor, service)
+        Self::with_service(node, sensor, service, true)
+    }
+
+    /// A consumer that takes only what is published from now on (the recorder: a restarted
+    /// recorder must not write the history into its new file again).
+    pub fn from_now_on(node: &Node<ipc::Service>, sensor: &str, pacing: Pacing) -> Result<Self> {
+        let service = open_service::<T>(node, sensor, pacing)?;
+        Self::with_service(node, sensor, service, false)
+    }
+
+    fn create_port(
+        service: &Service<T>,
+        name: &str,
+        history: bool,
+    ) -> Result<Subscriber<ipc::Service, [T::Element], T::Header>> {
+        let depth = depth_of(T::NAME);
+        // iceoryx2's default is the whole history.
+        let history = match T::DELIVERY {
+            Delivery::Latched => 1,
+            Delivery::Stream if history => depth.history,
+            Delivery::Stream => 0,
+        };
+        let builder = service
+            .subscriber_builder()
+            .buffer_size(depth.buffer)
+            .history_request(history);
+        let subscriber = builder
+            .create()
+            .map_err(err(format!("cannot create subscriber on {name}")))?;
+        // Open the receiving side towards publishers that already exist (a restarted process
+        // joining a running pipeline).
+        let _ = subscriber.has_samples();
+        Ok(subscriber)
     }
 
     /// Join a topic that already exists, whatever its pacing (the topic tools).
@@ -412,18 +493,17 @@ impl<T: Topic> TopicSubscriber<T> {
             .user_header::<T::Header>()
             .open()
             .map_err(err(format!("cannot open topic {name}")))?;
-        Self::with_service(node, sensor, service)
+        Self::with_service(node, sensor, service, false)
     }
 
-    fn with_service(node: &Node<ipc::Service>, sensor: &str, service: Service<T>) -> Result<Self> {
+    fn with_service(
+        node: &Node<ipc::Service>,
+        sensor: &str,
+        service: Service<T>,
+        history: bool,
+    ) -> Result<Self> {
         let name = service_name(sensor, T::NAME);
-        let mut builder = service.subscriber_builder().buffer_size(SUBSCRIBER_BUFFER);
-        if T::DELIVERY == Delivery::Latched {
-            builder = builder.history_request(1);
-        }
-        let subscriber = builder
-            .create()
-            .map_err(err(format!("cannot create subscriber on {name}")))?;
+        let subscriber = Self::create_port(&service, &name, history)?;
         let event = open_event(node, sensor, T::NAME)?;
         let listener = event
             .listener_builder()
@@ -433,12 +513,11 @@ impl<T: Topic> TopicSubscriber<T> {
             .notifier_builder()
             .create()
             .map_err(err(format!("cannot create notifier on {name}")))?;
-        // Open the receiving side towards publishers that already exist (a restarted process
-        // joining a running pipeline).
-        let _ = subscriber.has_samples();
         Ok(Self {
             _service: service,
             subscriber,
+            newest: Cell::new(None),
+            stale: Cell::new(0),
             listener,
             notifier,
             next_seq: RefCell::new(HashMap::new()),
@@ -482,8 +561,21 @@ impl<T: Topic> TopicSubscriber<T> {
             let Some(sample) = sample else { break };
             let header = *sample.user_header();
             let origin = sample.origin().value();
-            self.account(origin, header.stream());
-            let count = (header.stream().count as usize).min(sample.payload().len());
+            let stream = header.stream();
+            if !stream.is_end_of_stream()
+                && time_ordered(T::NAME)
+                && self.newest.get().is_some_and(|n| stream.stamp_ns <= n)
+            {
+                // A repeat: a restarted producer catching up from its input's history.
+                self.stale.set(self.stale.get() + 1);
+                self.account_repeat(origin, stream);
+                continue;
+            }
+            self.account(origin, stream);
+            if !stream.is_end_of_stream() {
+                self.newest.set(Some(stream.stamp_ns));
+            }
+            let count = (stream.count as usize).min(sample.payload().len());
             on_message(&header, &sample.payload()[..count])?;
             if header.stream().is_end_of_stream() {
                 drop(sample);
@@ -506,12 +598,19 @@ impl<T: Topic> TopicSubscriber<T> {
         if stream.seq > *expected {
             self.missed.set(self.missed.get() + stream.seq - *expected);
         }
-        *expected = stream.seq + 1;
+        *expected = (*expected).max(stream.seq + 1);
         *ended |= stream.is_end_of_stream();
         // A topic with several publishers (e.g. the trajectory in `odom` and in `map`) ends
         // when every publisher seen so far has ended.
         self.finished
             .set(next_seq.values().all(|&(_, ended)| ended));
+    }
+
+    /// A repeat still tells which messages of its publisher have been seen.
+    fn account_repeat(&self, origin: u128, stream: &StreamHeader) {
+        let mut next_seq = self.next_seq.borrow_mut();
+        let (expected, _) = next_seq.entry(origin).or_insert((stream.seq + 1, false));
+        *expected = (*expected).max(stream.seq + 1);
     }
 
     /// True once a publisher has sent its end-of-stream message and every other publisher
@@ -541,6 +640,10 @@ impl<T: Topic> TopicSubscriber<T> {
     /// Messages lost to overflow or drop, from sequence gaps.
     pub fn missed(&self) -> u64 {
         self.missed.get()
+    }
+    /// Repeats skipped (not newer than the newest message taken).
+    pub fn stale(&self) -> u64 {
+        self.stale.get()
     }
     pub fn service_name(&self) -> &str {
         &self.service

@@ -2,9 +2,9 @@
 //! counted misses under live overflow, a stopped subscriber never blocking the producer,
 //! and the latched configuration reaching a late joiner.
 
-use egoradar_node::{Domain, Pacing, TopicPublisher, TopicSubscriber};
+use egoradar_node::{depth_of, Domain, Pacing, TopicPublisher, TopicSubscriber};
 use egoradar_types::msg::{ComplexI16, CubeHeader};
-use egoradar_types::topics::{Cube, RadarConfigTopic};
+use egoradar_types::topics::{Cube, Detections, RadarConfigTopic};
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 
@@ -125,6 +125,7 @@ fn live_overflow_never_waits_and_the_subscriber_counts_what_it_missed() {
         })
         .unwrap();
     assert_eq!(last, 70);
+    assert_eq!(n, depth_of("cube").buffer, "the newest a buffer holds");
     assert_eq!(sub.missed(), 20 - n as u64);
     assert_eq!(publisher.dropped(), 0);
 }
@@ -148,8 +149,8 @@ fn a_stopped_subscriber_does_not_block_a_lossless_producer_and_drops_are_counted
             .unwrap();
     }
     assert!(start.elapsed() < Duration::from_secs(5));
-    // Its buffer holds 4; the other 8 deliveries were dropped after the deadline.
-    assert_eq!(publisher.dropped(), 8);
+    // Its buffer holds some; the other deliveries were dropped after the deadline.
+    assert_eq!(publisher.dropped(), 12 - depth_of("cube").buffer as u64);
 }
 
 #[test]
@@ -192,8 +193,9 @@ fn a_stalled_subscriber_costs_one_deadline_then_catches_up_and_is_delivered_to_a
         })
         .unwrap()
     };
-    // The subscriber stops reading: its buffer of 4 fills, the 5th waits one deadline, and
-    // the next 15 are dropped at once rather than waiting a deadline each.
+    // The subscriber stops reading: its buffer fills, the next message waits one deadline,
+    // and the rest are dropped at once rather than waiting a deadline each.
+    let held = depth_of("cube").buffer as u64;
     let start = Instant::now();
     for k in 0..20u64 {
         publish(&mut publisher, k);
@@ -204,15 +206,15 @@ fn a_stalled_subscriber_costs_one_deadline_then_catches_up_and_is_delivered_to_a
         stalled_for < deadline * 3,
         "{stalled_for:?}: waited more than once"
     );
-    assert_eq!(publisher.dropped(), 16);
-    // It comes back: it reads what it holds (0..4) and is delivered to again, losslessly.
+    assert_eq!(publisher.dropped(), 20 - held);
+    // It comes back: it reads what it holds and is delivered to again, losslessly.
     let mut got = Vec::new();
     sub.drain(|h, _| {
         got.push(h.stream.seq);
         Ok(())
     })
     .unwrap();
-    assert_eq!(got, vec![0, 1, 2, 3]);
+    assert_eq!(got, (0..held).collect::<Vec<_>>());
     for k in 20..23u64 {
         publish(&mut publisher, k);
     }
@@ -223,13 +225,13 @@ fn a_stalled_subscriber_costs_one_deadline_then_catches_up_and_is_delivered_to_a
     })
     .unwrap();
     assert_eq!(got, vec![20, 21, 22]);
-    assert_eq!(sub.missed(), 16, "the gap is counted");
+    assert_eq!(sub.missed(), 20 - held, "the gap is counted");
     // Full again: it gets a whole deadline again, as a new stall.
-    for k in 23..27u64 {
+    for k in 23..23 + held {
         publish(&mut publisher, k);
     }
     let start = Instant::now();
-    publish(&mut publisher, 27);
+    publish(&mut publisher, 23 + held);
     assert!(start.elapsed() >= deadline);
 }
 
@@ -337,4 +339,50 @@ fn the_end_of_stream_does_not_wait_for_a_subscriber_that_has_left() {
         took < Duration::from_secs(2),
         "{took:?}: the end waited for the subscriber that left"
     );
+}
+
+#[test]
+fn a_restarted_consumer_takes_back_from_the_history_what_it_missed_while_it_was_down() {
+    let d = domain("history");
+    let node = d.node("both").unwrap();
+    let mut publisher = TopicPublisher::<Detections>::new(&node, "r0", Pacing::Live, 8).unwrap();
+    let first = TopicSubscriber::<Detections>::new(&node, "r0", Pacing::Live).unwrap();
+    let publish = |p: &mut TopicPublisher<Detections>, k: u64| {
+        p.publish_with(k * 100, 0, |_, _| Ok(())).unwrap();
+    };
+    let stamps = |s: &TopicSubscriber<Detections>| {
+        let mut seen = Vec::new();
+        s.drain(|h, _| {
+            seen.push(h.stream.stamp_ns / 100);
+            Ok(())
+        })
+        .unwrap();
+        seen
+    };
+    for k in 0..10 {
+        publish(&mut publisher, k);
+    }
+    assert_eq!(stamps(&first), (0..10).collect::<Vec<_>>());
+    // The consumer dies; frames 10..15 go by; its restart takes the history and, having no
+    // memory of its own, all of it: the last `history` frames, 10..15 among them.
+    drop(first);
+    for k in 10..15 {
+        publish(&mut publisher, k);
+    }
+    let restarted = TopicSubscriber::<Detections>::new(&node, "r0", Pacing::Live).unwrap();
+    publisher.update_connections();
+    let history = depth_of("detections").history as u64;
+    assert_eq!(
+        stamps(&restarted),
+        (15u64.saturating_sub(history)..15).collect::<Vec<_>>()
+    );
+    // A repeat of what it has (a restarted producer catching up) is skipped and counted.
+    publish(&mut publisher, 14);
+    publish(&mut publisher, 15);
+    assert_eq!(stamps(&restarted), vec![15]);
+    assert_eq!(restarted.stale(), 1);
+    // The recorder's kind of consumer takes only what comes from now on.
+    let recorder = TopicSubscriber::<Detections>::from_now_on(&node, "r0", Pacing::Live).unwrap();
+    publisher.update_connections();
+    assert!(stamps(&recorder).is_empty());
 }
