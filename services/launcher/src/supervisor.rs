@@ -612,6 +612,13 @@ fn prepare_run_dir(launch: &LaunchFile, dir: &Path) -> Result<PathBuf, LaunchErr
     // Absolute, so children can use it whatever their working directory.
     let dir = fs::canonicalize(dir)
         .map_err(|e| LaunchError::io(format!("cannot resolve {}", dir.display()), e))?;
+    // Checkpoints belong to one run: a new run in the same directory starts afresh, where a
+    // restart within the run resumes from them.
+    let state = dir.join("state");
+    if state.exists() {
+        fs::remove_dir_all(&state)
+            .map_err(|e| LaunchError::io(format!("cannot clear {}", state.display()), e))?;
+    }
     for sub in ["config", "logs", "run"] {
         mkdir(&dir.join(sub))?;
     }

@@ -469,3 +469,30 @@ fn stopping_reaches_grandchildren() {
     }
     assert!(!pid_running(grandchild), "the grandchild survived the stop");
 }
+
+#[test]
+fn a_new_run_in_an_old_run_directory_does_not_resume_the_old_runs_checkpoints() {
+    fake_program();
+    let dir = tempfile::tempdir().unwrap();
+    let text = r#"
+[launch]
+name = "again"
+[launch.restart]
+policy = "never"
+[process.a]
+service = "recorder"
+mode = "exit0"
+run_s = 0.1
+"#;
+    let opts = options(dir.path());
+    let run_dir = opts.run_dir.clone();
+    let state = run_dir.join("state");
+    std::fs::create_dir_all(&state).unwrap();
+    std::fs::write(state.join("capture.json"), "{\"next_frame\": 120}").unwrap();
+    let out = run(&launch(text), opts, &NoHooks).unwrap();
+    assert_eq!(out.result, RunResult::Success, "{out:#?}");
+    assert!(
+        !state.join("capture.json").exists(),
+        "stale checkpoint kept"
+    );
+}
