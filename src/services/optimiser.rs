@@ -3,18 +3,25 @@
 //! (ICP; a poor match is rejected), and the SE(2) pose graph of odometry and loop edges,
 //! re-optimised when loops arrive. Publishes the trajectory in `map` and the loop closures;
 //! writes `trajectory.tum` (after loop closure) and `posegraph.g2o` at the end; the matcher
-//! writes the odometry before loop closure.
+//! writes the odometry before loop closure. It journals what it takes (keypoints, odometry,
+//! descriptors, the loops it accepted) into `state/<process>.journal`: a restarted optimiser
+//! replays it into the same graph and loop history and goes on from there.
 
 use anyhow::{Context, Result};
 use egoradar_node::{
-    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher, TopicSubscriber,
+    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
+    TopicSubscriber, STATE_DIR,
 };
 use egoradar_optimiser::verify::{verify, Verification, Verified};
 use egoradar_optimiser::{
     LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
 };
+use egoradar_recorder::{Journal, JournalRecord};
 use egoradar_types::frames::format_tum;
-use egoradar_types::msg::{LoopClosure, PoseStamped, FLAG_INVALID, FRAME_MAP};
+use egoradar_types::msg::{
+    DescriptorHeader, Detection, DetectionsHeader, LoopClosure, OdometryHeader, OdometryStep,
+    PoseStamped, FLAG_INVALID, FRAME_MAP,
+};
 use egoradar_types::topics::{Descriptor, Keypoints, LoopClosures, Odometry, Trajectory};
 use egoradar_types::Se2;
 use serde::Deserialize;
@@ -41,8 +48,14 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     let odometry = TopicSubscriber::<Odometry>::new(&node, &ctx.sensor, ctx.pacing)?;
     let descriptors = TopicSubscriber::<Descriptor>::new(&node, &ctx.sensor, ctx.pacing)?;
     let keypoints = TopicSubscriber::<Keypoints>::new(&node, &ctx.sensor, ctx.pacing)?;
+    let journal_path = ctx
+        .run_dir
+        .join(STATE_DIR)
+        .join(format!("{}.journal", ctx.process));
+    let (journal, journalled) = Journal::open(&journal_path)?;
     let mut closing = LoopClosing {
         run_dir: ctx.run_dir.clone(),
+        journal,
         odometry: &odometry,
         descriptors: &descriptors,
         keypoints: &keypoints,
@@ -58,6 +71,12 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
         accepted: 0,
         last_stamp: 0,
     };
+    if !journalled.is_empty() {
+        let stamps = closing.replay(&journalled)?;
+        keypoints.skip_until(stamps.keypoints);
+        odometry.skip_until(stamps.odometry);
+        descriptors.skip_until(stamps.descriptor);
+    }
     let inputs = Inputs::new()
         .stream(&odometry)
         .optional(&descriptors)
@@ -66,8 +85,23 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
     Ok(())
 }
 
+/// Journal tags: which input a record was.
+const KEYPOINTS: u8 = 1;
+const ODOMETRY: u8 = 2;
+const DESCRIPTOR: u8 = 3;
+const LOOP: u8 = 4;
+
+/// The newest stamp replayed from the journal, per input.
+#[derive(Default)]
+struct Replayed {
+    keypoints: u64,
+    odometry: u64,
+    descriptor: u64,
+}
+
 struct LoopClosing<'a> {
     run_dir: std::path::PathBuf,
+    journal: Journal,
     odometry: &'a TopicSubscriber<Odometry>,
     descriptors: &'a TopicSubscriber<Descriptor>,
     keypoints: &'a TopicSubscriber<Keypoints>,
@@ -86,41 +120,28 @@ struct LoopClosing<'a> {
 
 impl Service for LoopClosing<'_> {
     fn on_wake(&mut self) -> Result<()> {
-        let points = &mut self.points;
-        self.keypoints.drain(|h, kps| {
+        let (keypoints, odometry, descriptors) = (self.keypoints, self.odometry, self.descriptors);
+        keypoints.drain(|h, kps| {
             if !h.stream.is_end_of_stream() {
-                points.insert(
-                    h.stream.stamp_ns,
-                    kps.iter().map(|k| [k.x_m as f64, k.y_m as f64]).collect(),
-                );
+                self.journal.append::<Keypoints>(KEYPOINTS, h, kps)?;
+                self.take_keypoints(h, kps);
             }
             Ok(())
         })?;
-        let (graph, trajectory, last_stamp) =
-            (&mut self.graph, &mut self.trajectory, &mut self.last_stamp);
-        self.odometry.drain(|h, steps| {
-            for step in steps {
-                graph.add_odometry(step)?;
-                *last_stamp = step.to_stamp_ns;
-                let latest = graph.latest().unwrap_or_default();
-                trajectory.publish_with(step.to_stamp_ns, 1, |th, e| {
-                    th.frame = FRAME_MAP;
-                    th.first_index = (graph.len() - 1) as u32;
-                    th.stream.flags = h.stream.flags & FLAG_INVALID;
-                    e[0] = latest;
-                    Ok(())
-                })?;
-            }
-            Ok(())
-        })?;
-        let pending = &mut self.pending_descriptors;
-        self.descriptors.drain(|h, d| {
+        odometry.drain(|h, steps| {
             if !h.stream.is_end_of_stream() {
-                pending.push((h.stream.stamp_ns, d.to_vec()));
+                self.journal.append::<Odometry>(ODOMETRY, h, steps)?;
+            }
+            self.take_odometry(h, steps, true)
+        })?;
+        descriptors.drain(|h, d| {
+            if !h.stream.is_end_of_stream() {
+                self.journal.append::<Descriptor>(DESCRIPTOR, h, d)?;
+                self.take_descriptor(h, d);
             }
             Ok(())
         })?;
-        let mut republish = self.close_loops()?;
+        let mut republish = self.close_loops(true)?;
         if self.graph.optimise_if_needed()?.is_some() {
             republish = true;
         }
@@ -161,9 +182,96 @@ impl Service for LoopClosing<'_> {
 }
 
 impl LoopClosing<'_> {
-    /// Offer the descriptors whose frames are in the graph to the loop detector, verify its
-    /// candidates and add the true ones to the graph. Returns whether the graph was closed.
-    fn close_loops(&mut self) -> Result<bool> {
+    fn take_keypoints(&mut self, h: &DetectionsHeader, kps: &[Detection]) {
+        self.points.insert(
+            h.stream.stamp_ns,
+            kps.iter().map(|k| [k.x_m as f64, k.y_m as f64]).collect(),
+        );
+    }
+
+    /// Odometry steps into the graph; `publish`: each new pose on the trajectory too.
+    fn take_odometry(
+        &mut self,
+        h: &OdometryHeader,
+        steps: &[OdometryStep],
+        publish: bool,
+    ) -> Result<()> {
+        for step in steps {
+            self.graph.add_odometry(step)?;
+            self.last_stamp = step.to_stamp_ns;
+            if !publish {
+                continue;
+            }
+            let latest = self.graph.latest().unwrap_or_default();
+            let index = (self.graph.len() - 1) as u32;
+            self.trajectory.publish_with(step.to_stamp_ns, 1, |th, e| {
+                th.frame = FRAME_MAP;
+                th.first_index = index;
+                th.stream.flags = h.stream.flags & FLAG_INVALID;
+                e[0] = latest;
+                Ok(())
+            })?;
+        }
+        Ok(())
+    }
+
+    fn take_descriptor(&mut self, h: &DescriptorHeader, d: &[f32]) {
+        self.pending_descriptors
+            .push((h.stream.stamp_ns, d.to_vec()));
+    }
+
+    /// Rebuild the graph and the loop history from the journal of an earlier instance: the
+    /// same inputs in the same order, and the loops it accepted (not verified again). Ends
+    /// with the graph optimised and the whole trajectory republished.
+    fn replay(&mut self, records: &[JournalRecord]) -> Result<Replayed> {
+        let mut stamps = Replayed::default();
+        let bad = |what: &str, e: String| anyhow::anyhow!("journal: a {what} record: {e}");
+        for r in records {
+            match r.tag {
+                KEYPOINTS => {
+                    let (h, kps) = r.decode::<Keypoints>().map_err(|e| bad("keypoints", e))?;
+                    stamps.keypoints = h.stream.stamp_ns;
+                    self.take_keypoints(&h, &kps);
+                }
+                ODOMETRY => {
+                    let (h, steps) = r.decode::<Odometry>().map_err(|e| bad("odometry", e))?;
+                    stamps.odometry = h.stream.stamp_ns;
+                    self.take_odometry(&h, &steps, false)?;
+                }
+                DESCRIPTOR => {
+                    let (h, d) = r.decode::<Descriptor>().map_err(|e| bad("descriptor", e))?;
+                    stamps.descriptor = h.stream.stamp_ns;
+                    self.take_descriptor(&h, &d);
+                }
+                LOOP => {
+                    let (_, lcs) = r.decode::<LoopClosures>().map_err(|e| bad("loop", e))?;
+                    for lc in &lcs {
+                        self.graph.add_loop(lc)?;
+                        self.accepted += 1;
+                    }
+                }
+                other => anyhow::bail!("journal: unknown record tag {other}"),
+            }
+            self.close_loops(false)?;
+        }
+        self.graph.optimise()?;
+        publish_full(
+            &mut self.trajectory,
+            &self.graph.trajectory(),
+            self.last_stamp,
+        )?;
+        tracing::warn!(
+            "resumed after a restart: {} poses and {} loop closures from the journal",
+            self.graph.len(),
+            self.accepted
+        );
+        Ok(stamps)
+    }
+
+    /// Offer the descriptors whose frames are in the graph to the loop detector and, when
+    /// `verify` (not in a replay, whose loops are in the journal), verify its candidates and
+    /// add the true ones to the graph. Returns whether the graph was closed.
+    fn close_loops(&mut self, verify_candidates: bool) -> Result<bool> {
         // A descriptor joins the history once its frame is in the graph, so loop edges always
         // find both poses.
         let ready = self
@@ -175,7 +283,8 @@ impl LoopClosing<'_> {
         let ready: Vec<_> = self.pending_descriptors.drain(..ready).collect();
         for (stamp, d) in ready {
             let found: Vec<LoopCandidate> = match self.detector.push(stamp, &d) {
-                Ok(c) => c,
+                Ok(c) if verify_candidates => c,
+                Ok(_) => continue,
                 Err(e) => {
                     tracing::warn!("descriptor at {stamp}: {e}");
                     continue;
@@ -219,7 +328,10 @@ impl LoopClosing<'_> {
                             score: 1.0 - residual / self.verification.max_residual_m,
                         };
                         self.graph.add_loop(&lc)?;
-                        self.loops_out.publish_copy(Default::default(), &[lc])?;
+                        let mut header = egoradar_types::msg::LoopClosureHeader::default();
+                        header.stream.stamp_ns = lc.to_stamp_ns;
+                        self.journal.append::<LoopClosures>(LOOP, &header, &[lc])?;
+                        self.loops_out.publish_copy(header, &[lc])?;
                         self.accepted += 1;
                         tracing::info!(
                             "loop {} -> {} (run {}, δ {:.3}) verified with {used} points: ({:.2}, {:.2}, {:.1}°), σ ({:.2} m, {:.2} m, {:.2}°)",

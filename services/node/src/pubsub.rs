@@ -641,6 +641,12 @@ impl<T: Topic> TopicSubscriber<T> {
     pub fn missed(&self) -> u64 {
         self.missed.get()
     }
+    /// Take only messages newer than `stamp_ns` (a restarted process that rebuilt its state
+    /// up to there from its own journal).
+    pub fn skip_until(&self, stamp_ns: u64) {
+        self.newest
+            .set(Some(stamp_ns.max(self.newest.get().unwrap_or(0))));
+    }
     /// Repeats skipped (not newer than the newest message taken).
     pub fn stale(&self) -> u64 {
         self.stale.get()

@@ -18,6 +18,7 @@
 mod channel;
 mod config;
 mod error;
+mod journal;
 #[cfg(feature = "live")]
 mod live;
 mod naming;
@@ -32,6 +33,7 @@ pub use channel::{
 };
 pub use config::{Compression, RecorderConfig};
 pub use error::RecorderError;
+pub use journal::{Journal, JournalRecord};
 pub use reader::{
     count_by_topic, read_recording, read_recording_with, read_recording_with_progress, Decoded,
     ReadReport, RecordedMessage, TypedReader,
