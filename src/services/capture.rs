@@ -416,6 +416,7 @@ fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
         remap: Vec::new(),
         speed,
         progress: false,
+        checkpoint: None,
     })
 }
 
@@ -463,9 +464,10 @@ pub fn run(settings: Settings) -> Result<()> {
         Settings::Simulator(s) => run_simulator(*s),
         Settings::Dca1000(s) => run_dca1000(s),
         Settings::Dca1000Udp(s) => run_dca1000_udp(*s),
-        Settings::Mcap(opts) => {
+        Settings::Mcap(mut opts) => {
             let ctx = ProcessContext::from_env("capture")?;
             let node = ctx.domain.node(&ctx.process)?;
+            opts.checkpoint = Some(Checkpoint::new(&ctx.run_dir, &ctx.process));
             ctx.mark_ready()?;
             let stats = replay(&ctx, &node, &opts)?;
             tracing::info!(
@@ -544,6 +546,7 @@ fn publish_frames(
     let config = publish_config(&node, ctx, &radar)?;
     let mut health = HealthReporter::new(&node, ctx)?;
     let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
+    let mut resume_failed = false;
     let resumed = match checkpoint.load::<CaptureCheckpoint>() {
         Ok(Some(cp)) => match source.resume_at(cp.next_frame)? {
             Resumed::At(k) => {
@@ -562,9 +565,14 @@ fn publish_frames(
         Ok(None) => false,
         Err(e) => {
             tracing::error!("cannot resume, starting the stream again: {e:#}");
+            resume_failed = true;
             false
         }
     };
+    let resume_counters = [
+        ("capture.resumed", u64::from(resumed)),
+        ("capture.resume_failed", u64::from(resume_failed)),
+    ];
     let mut gt_file = None;
     let sample_format = source.sample_format();
     ctx.mark_ready()?;
@@ -643,11 +651,13 @@ fn publish_frames(
         config.update_connections();
         counters.clear();
         source.counters(&mut counters);
+        counters.extend(resume_counters);
         health.tick(&[&cube as &dyn Counters, &ground_truth], &counters)?;
     }
     // The final counters go out before the end of stream, while the recorder still listens.
     counters.clear();
     source.counters(&mut counters);
+    counters.extend(resume_counters);
     health.report(&[&cube as &dyn Counters, &ground_truth], &counters)?;
     let end = source.end_stamp_ns();
     cube.end_of_stream(end)?;

@@ -64,6 +64,9 @@ struct PoseStream {
     continuation: Continuation,
     /// What the checkpoint holds: the last pose published.
     last: Option<PoseCheckpoint>,
+    /// Started from an earlier instance's checkpoint; or could not, and started afresh.
+    resumed: bool,
+    resume_failed: bool,
     invalid: u64,
     /// Frames older than the last pose published (a restart's stale input), skipped.
     stale: u64,
@@ -77,11 +80,11 @@ impl PoseStream {
         odometry: &OdometryConfig,
     ) -> Result<Self> {
         let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
-        let last = match checkpoint.load::<PoseCheckpoint>() {
-            Ok(cp) => cp,
+        let (last, resume_failed) = match checkpoint.load::<PoseCheckpoint>() {
+            Ok(cp) => (cp, false),
             Err(e) => {
                 tracing::error!("cannot resume, starting a new trajectory at the origin: {e:#}");
-                None
+                (None, true)
             }
         };
         let continuation = match &last {
@@ -107,6 +110,8 @@ impl PoseStream {
             tum,
             checkpoint,
             continuation,
+            resumed: last.is_some(),
+            resume_failed,
             last,
             invalid: 0,
             stale: 0,
@@ -211,6 +216,8 @@ impl Counters for PoseStream {
         self.trajectory.counters(out);
         out.push(("odometry.invalid_steps".into(), self.invalid));
         out.push(("matcher.stale_frames".into(), self.stale));
+        out.push(("matcher.resumed".into(), self.resumed.into()));
+        out.push(("matcher.resume_failed".into(), self.resume_failed.into()));
     }
 }
 

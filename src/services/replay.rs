@@ -27,10 +27,20 @@ pub struct ReplayOptions {
     /// Draw a progress bar on the terminal (the `egoradar replay` command; hidden when stderr
     /// is not a terminal).
     pub progress: bool,
+    /// Where the replay notes how far it got, so a restarted replay (the capture's `mcap`
+    /// source under the launcher) goes on from there instead of starting again.
+    pub checkpoint: Option<egoradar_node::Checkpoint>,
+}
+
+/// How far a replay got: stream messages published (latched ones are always published again).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ReplayCheckpoint {
+    stream_messages: u64,
 }
 
 /// One replayed topic, type-erased.
 trait Replayed {
+    fn latched(&self) -> bool;
     fn publish(&mut self, data: &[u8], stamp_ns: u64) -> Result<()>;
     fn end(&mut self, stamp_ns: u64) -> Result<()>;
     /// Hand a latched topic's history to subscribers that joined since (the configuration
@@ -43,6 +53,9 @@ struct ReplayedTopic<T: Topic> {
 }
 
 impl<T: Topic> Replayed for ReplayedTopic<T> {
+    fn latched(&self) -> bool {
+        T::DELIVERY == Delivery::Latched
+    }
     fn publish(&mut self, data: &[u8], stamp_ns: u64) -> Result<()> {
         let (h, e) = (size_of::<T::Header>(), size_of::<T::Element>().max(1));
         if data.len() < h || !(data.len() - h).is_multiple_of(e) {
@@ -148,6 +161,26 @@ pub fn replay(
     let mut stats = ReplayStats::default();
     let mut failure: Option<anyhow::Error> = None;
     let (mut first_log, start) = (None::<u64>, Instant::now());
+    // A restarted replay skips the stream messages its earlier instance published.
+    let mut resume_skip = match opts
+        .checkpoint
+        .as_ref()
+        .map(|c| c.load::<ReplayCheckpoint>())
+    {
+        Some(Ok(Some(cp))) => {
+            tracing::warn!(
+                "resuming after a restart: {} stream messages already replayed",
+                cp.stream_messages
+            );
+            cp.stream_messages
+        }
+        Some(Err(e)) => {
+            tracing::error!("cannot resume, replaying from the start: {e:#}");
+            0
+        }
+        _ => 0,
+    };
+    let mut stream_messages = resume_skip;
     let mut last_report = Instant::now();
     let mut last_bar = Instant::now();
     let mut last_stamp = 0u64;
@@ -241,6 +274,11 @@ pub fn replay(
                     }
                 }
             }
+            let latched = publishers.get(&key).is_some_and(|p| p.latched());
+            if !latched && resume_skip > 0 {
+                resume_skip -= 1;
+                return;
+            }
             if let Some(speed) = opts.speed {
                 let t0 = *first_log.get_or_insert(m.log_time);
                 let due =
@@ -256,6 +294,15 @@ pub fn replay(
                 if let Err(e) = p.publish(&m.data, m.publish_time) {
                     failure = Some(e.context(format!("{} message {}", m.topic, m.sequence)));
                     return;
+                }
+            }
+            if !latched {
+                stream_messages += 1;
+                if let Some(cp) = &opts.checkpoint {
+                    if let Err(e) = cp.save(&ReplayCheckpoint { stream_messages }) {
+                        failure = Some(e);
+                        return;
+                    }
                 }
             }
             last_stamp = last_stamp.max(m.publish_time);
@@ -353,6 +400,7 @@ pub fn run_cli(
         } else {
             Some(speed.unwrap_or(1.0))
         },
+        checkpoint: None,
         progress: true,
     };
     let stats = replay(&ctx, &node, &opts)?;
