@@ -433,7 +433,7 @@ fn bad_udp_settings_are_refused_before_anything_starts() {
     let e = refuse(&["--set", "capture.packet_bytes=9000"]);
     assert!(e.contains("packet_bytes") && e.contains("1456"), "{e}");
     let e = refuse(&["--set", "capture.window=3"]);
-    assert!(e.contains("unknown key `window`"), "{e}");
+    assert!(e.contains("unknown field `window`"), "{e}");
     // A .cfg that breaks is refused naming its line.
     let cfg = std::fs::read_to_string(cap.join("profile.cfg")).unwrap();
     let line = cfg.lines().position(|l| l.starts_with("frameCfg")).unwrap() + 1;

@@ -57,110 +57,126 @@ pub struct Dca1000Settings {
     realtime: bool,
 }
 
-/// The keys shared by the DCA1000 sources for what a `.cfg` does not carry.
-const CFG_OPTION_KEYS: &str = "rf, device, max_range_m, mount, lanes";
+/// What a `.cfg` does not say, shared by the DCA1000 sources: `rf` (a preset or radar TOML
+/// whose name, maximum range, mount and RF front end are taken, e.g. the `radar.toml` of
+/// `egoradar export-dca1000`), then `device`, `max_range_m` and `mount` over it; and `lanes`
+/// (LVDS lanes, if not the device's default).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CfgKeys {
+    rf: Option<String>,
+    device: Option<String>,
+    max_range_m: Option<f64>,
+    mount: Option<MountKeys>,
+    lanes: Option<usize>,
+}
 
-/// What the `.cfg` does not say: `rf` (a preset or radar TOML whose name, maximum range,
-/// mount and RF front end are taken, e.g. the `radar.toml` of `egoradar export-dca1000`),
-/// then `device`, `max_range_m` and `mount` (a table of `x_m`, `y_m`, `height_m`,
-/// `yaw_rad`) over it; and `lanes` (LVDS lanes, if not the device's default).
-fn take_capture_options(section: &mut toml::Table) -> Result<CaptureOptions> {
-    let mut cfg = match take_string(section, "rf")? {
-        Some(spec) => CfgOptions::from_radar(
-            &load_radar(&spec).with_context(|| format!("capture.rf = {spec:?}"))?,
-        ),
-        None => CfgOptions::default(),
-    };
-    if let Some(d) = take_string(section, "device")? {
-        cfg.device = Some(Device::parse(&d).with_context(|| {
-            format!("capture.device `{d}`: expected xwr14xx, xwr16xx or xwr18xx")
-        })?);
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MountKeys {
+    x_m: Option<f64>,
+    y_m: Option<f64>,
+    height_m: Option<f64>,
+    yaw_rad: Option<f64>,
+}
+
+const CFG_KEYS: [&str; 5] = ["rf", "device", "max_range_m", "mount", "lanes"];
+
+impl CfgKeys {
+    /// Take the shared keys out of a source's section (the rest is the source's own).
+    fn take(section: &mut toml::Table) -> Result<Self> {
+        let mut keys = toml::Table::new();
+        for k in CFG_KEYS {
+            if let Some(v) = section.remove(k) {
+                keys.insert(k.into(), v);
+            }
+        }
+        Ok(keys.try_into().context("capture")?)
     }
-    if let Some(v) = section.remove("max_range_m") {
-        let r = v
-            .as_float()
-            .or_else(|| v.as_integer().map(|i| i as f64))
-            .filter(|r| r.is_finite() && *r > 0.0)
-            .context("capture.max_range_m must be a positive number of metres")?;
-        cfg.max_range_m = Some(r);
-    }
-    if let Some(v) = section.remove("mount") {
-        let toml::Value::Table(t) = v else {
-            bail!("capture.mount must be a table of x_m, y_m, height_m, yaw_rad");
+
+    fn options(self) -> Result<CaptureOptions> {
+        let mut cfg = match &self.rf {
+            Some(spec) => CfgOptions::from_radar(
+                &load_radar(spec).with_context(|| format!("capture.rf = {spec:?}"))?,
+            ),
+            None => CfgOptions::default(),
         };
-        for (k, v) in t {
-            let x = v
-                .as_float()
-                .or_else(|| v.as_integer().map(|i| i as f64))
-                .filter(|x| x.is_finite())
-                .with_context(|| format!("capture.mount.{k} must be a finite number"))?;
-            match k.as_str() {
-                "x_m" => cfg.mount.x_m = x,
-                "y_m" => cfg.mount.y_m = x,
-                "height_m" => cfg.mount.height_m = x,
-                "yaw_rad" => cfg.mount.yaw_rad = x,
-                other => {
-                    bail!("capture.mount: unknown key `{other}` (x_m, y_m, height_m, yaw_rad)")
+        if let Some(d) = &self.device {
+            cfg.device = Some(Device::parse(d).with_context(|| {
+                format!("capture.device `{d}`: expected xwr14xx, xwr16xx or xwr18xx")
+            })?);
+        }
+        if let Some(r) = self.max_range_m {
+            if !(r.is_finite() && r > 0.0) {
+                bail!("capture.max_range_m must be a positive number of metres, got {r}");
+            }
+            cfg.max_range_m = Some(r);
+        }
+        if let Some(m) = self.mount {
+            for (field, value, slot) in [
+                ("x_m", m.x_m, &mut cfg.mount.x_m),
+                ("y_m", m.y_m, &mut cfg.mount.y_m),
+                ("height_m", m.height_m, &mut cfg.mount.height_m),
+                ("yaw_rad", m.yaw_rad, &mut cfg.mount.yaw_rad),
+            ] {
+                if let Some(x) = value {
+                    if !x.is_finite() {
+                        bail!("capture.mount.{field} must be a finite number, got {x}");
+                    }
+                    *slot = x;
                 }
             }
         }
+        if let Some(l) = self.lanes.filter(|l| *l != 2 && *l != 4) {
+            bail!("capture.lanes must be 2 or 4, got {l}");
+        }
+        Ok(CaptureOptions {
+            cfg,
+            lanes: self.lanes,
+            ..CaptureOptions::default()
+        })
     }
-    let lanes = match section.remove("lanes") {
-        None => None,
-        Some(v) => Some(
-            v.as_integer()
-                .filter(|l| *l == 2 || *l == 4)
-                .context("capture.lanes must be 2 or 4")? as usize,
-        ),
-    };
-    Ok(CaptureOptions {
-        cfg,
-        lanes,
-        ..CaptureOptions::default()
-    })
 }
 
 /// `ground_truth = "FILE.tum"`: one pose per frame, in frame order.
-fn take_ground_truth(section: &mut toml::Table) -> Result<Option<Vec<TumPose>>> {
-    take_string(section, "ground_truth")?
-        .map(|p| -> Result<Vec<TumPose>> {
-            let text = std::fs::read_to_string(&p)
-                .with_context(|| format!("capture.ground_truth: reading {p}"))?;
-            egoradar_types::frames::parse_tum(&text)
-                .with_context(|| format!("capture.ground_truth {p}"))
-        })
-        .transpose()
+fn read_ground_truth(path: Option<&std::path::Path>) -> Result<Option<Vec<TumPose>>> {
+    path.map(|p| -> Result<Vec<TumPose>> {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("capture.ground_truth: reading {}", p.display()))?;
+        egoradar_types::frames::parse_tum(&text)
+            .with_context(|| format!("capture.ground_truth {}", p.display()))
+    })
+    .transpose()
+}
+
+/// Whether a source's own `pacing` asks for real time.
+fn live_pacing(pacing: Option<&str>) -> Result<bool> {
+    Ok(pacing.map(Pacing::parse).transpose()? == Some(Pacing::Live))
+}
+
+/// `source = "dca1000"`: a capture file and the `.cfg` that made it.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Dca1000Section {
+    /// The DCA1000 `.bin` capture.
+    file: std::path::PathBuf,
+    /// The TI mmWave SDK `.cfg` of the capture.
+    cfg: std::path::PathBuf,
+    ground_truth: Option<std::path::PathBuf>,
+    pacing: Option<String>,
 }
 
 fn parse_dca1000(mut section: toml::Table) -> Result<Dca1000Settings> {
-    let bin =
-        take_string(&mut section, "file")?.context("capture.file: the DCA1000 .bin capture")?;
-    let cfg = take_string(&mut section, "cfg")?
-        .context("capture.cfg: the TI mmWave SDK .cfg of the capture")?;
-    let ground_truth = take_ground_truth(&mut section)?;
-    let options = take_capture_options(&mut section)?;
-    let realtime = take_string(&mut section, "pacing")?
-        .map(|p| Pacing::parse(&p))
-        .transpose()?
-        == Some(Pacing::Live);
-    if let Some(k) = section.keys().next() {
-        bail!(
-            "capture: unknown key `{k}` for source `dca1000` (file, cfg, ground_truth, pacing, \
-             {CFG_OPTION_KEYS})"
-        );
-    }
+    let options = CfgKeys::take(&mut section)?.options()?;
+    let s: Dca1000Section = section.try_into().context("capture (source `dca1000`)")?;
     // Open once now so a bad file or .cfg is refused before anything starts.
-    open_capture(
-        std::path::Path::new(&bin),
-        std::path::Path::new(&cfg),
-        &options,
-    )?;
+    open_capture(&s.file, &s.cfg, &options)?;
     Ok(Dca1000Settings {
-        bin: bin.into(),
-        cfg: cfg.into(),
+        ground_truth: read_ground_truth(s.ground_truth.as_deref())?,
+        realtime: live_pacing(s.pacing.as_deref())?,
+        bin: s.file,
+        cfg: s.cfg,
         options,
-        ground_truth,
-        realtime,
     })
 }
 
@@ -185,93 +201,114 @@ pub struct Dca1000UdpSettings {
     recv_buffer_bytes: usize,
 }
 
-fn take_seconds(section: &mut toml::Table, key: &str) -> Result<Option<Duration>> {
-    section
-        .remove(key)
-        .map(|v| {
-            v.as_float()
-                .or_else(|| v.as_integer().map(|i| i as f64))
-                .filter(|s| s.is_finite() && *s >= 0.0 && *s < 1e9)
-                .map(Duration::from_secs_f64)
-                .with_context(|| format!("capture.{key} must be a non-negative number of seconds"))
-        })
-        .transpose()
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct UdpSection {
+    /// The TI mmWave SDK `.cfg` the radar runs.
+    cfg: Option<std::path::PathBuf>,
+    ground_truth: Option<std::path::PathBuf>,
+    /// Live or lossless applies to the subscribers (the launcher passes it on); the stream
+    /// itself always comes at the sensor's pace.
+    pacing: Option<String>,
+    bind: String,
+    idle_timeout_s: f64,
+    start_timeout_s: f64,
+    max_frames: Option<u64>,
+    window_frames: usize,
+    packet_bytes: Option<usize>,
+    queue_frames: usize,
+    recv_buffer_bytes: usize,
 }
 
-fn take_count(section: &mut toml::Table, key: &str, min: i64) -> Result<Option<i64>> {
-    section
-        .remove(key)
-        .map(|v| {
-            v.as_integer()
-                .filter(|n| *n >= min)
-                .with_context(|| format!("capture.{key} must be an integer of at least {min}"))
-        })
-        .transpose()
+impl Default for UdpSection {
+    fn default() -> Self {
+        Self {
+            cfg: None,
+            ground_truth: None,
+            pacing: None,
+            bind: DEFAULT_UDP_BIND.into(),
+            idle_timeout_s: 2.0,
+            start_timeout_s: 0.0,
+            max_frames: None,
+            window_frames: 2,
+            packet_bytes: None,
+            queue_frames: 32,
+            recv_buffer_bytes: 8 << 20,
+        }
+    }
+}
+
+/// `capture.key` as seconds: finite, not negative.
+fn seconds(key: &str, s: f64) -> Result<Duration> {
+    if !(s.is_finite() && (0.0..1e9).contains(&s)) {
+        bail!("capture.{key} must be a non-negative number of seconds, got {s}");
+    }
+    Ok(Duration::from_secs_f64(s))
 }
 
 fn parse_dca1000_udp(mut section: toml::Table) -> Result<Dca1000UdpSettings> {
-    let cfg = take_string(&mut section, "cfg")?
+    let options = CfgKeys::take(&mut section)?.options()?;
+    let s: UdpSection = section
+        .try_into()
+        .context("capture (source `dca1000_udp`)")?;
+    let cfg = s
+        .cfg
         .context("capture.cfg: the TI mmWave SDK .cfg the radar runs")?;
-    let ground_truth = take_ground_truth(&mut section)?;
-    let options = take_capture_options(&mut section)?;
-    // Live or lossless applies to the subscribers (the launcher passes it on); the stream
-    // itself always comes at the sensor's pace.
-    if let Some(p) = take_string(&mut section, "pacing")? {
-        Pacing::parse(&p)?;
+    if let Some(p) = &s.pacing {
+        Pacing::parse(p)?;
     }
-    let bind = take_string(&mut section, "bind")?.unwrap_or_else(|| DEFAULT_UDP_BIND.into());
-    if bind
+    if s.bind
         .to_socket_addrs()
         .map(|mut a| a.next().is_none())
         .unwrap_or(true)
     {
-        bail!("capture.bind `{bind}` is not an address:port (e.g. {DEFAULT_UDP_BIND})");
+        bail!(
+            "capture.bind `{}` is not an address:port (e.g. {DEFAULT_UDP_BIND})",
+            s.bind
+        );
     }
-    let idle_timeout =
-        take_seconds(&mut section, "idle_timeout_s")?.unwrap_or(Duration::from_secs(2));
+    let idle_timeout = seconds("idle_timeout_s", s.idle_timeout_s)?;
     if idle_timeout.is_zero() {
         bail!("capture.idle_timeout_s must be positive (it must exceed the frame period)");
     }
-    let start_timeout = take_seconds(&mut section, "start_timeout_s")?.filter(|d| !d.is_zero());
-    let max_frames = take_count(&mut section, "max_frames", 1)?.map(|n| n as u64);
-    let window_frames = take_count(&mut section, "window_frames", 1)?.unwrap_or(2) as usize;
+    let start_timeout =
+        Some(seconds("start_timeout_s", s.start_timeout_s)?).filter(|d| !d.is_zero());
+    if s.max_frames == Some(0) {
+        bail!("capture.max_frames must be at least 1");
+    }
     // Each slot holds a whole frame (about 1.5 MB on an IWR1443): bounded so that a typo is an
     // error, not an allocation that takes the machine's memory.
-    if window_frames > 64 {
-        bail!("capture.window_frames = {window_frames}: at most 64 frames are reassembled at once");
-    }
-    let packet_bytes = take_count(&mut section, "packet_bytes", 1)?.map(|n| n as usize);
-    if let Some(n) = packet_bytes.filter(|n| *n > MAX_PAYLOAD) {
-        bail!("capture.packet_bytes = {n}: a DCA1000 packet carries at most {MAX_PAYLOAD} bytes");
-    }
-    let queue_frames = take_count(&mut section, "queue_frames", 1)?.unwrap_or(32) as usize;
-    if queue_frames > 4096 {
+    if !(1..=64).contains(&s.window_frames) {
         bail!(
-            "capture.queue_frames = {queue_frames}: at most 4096 frames can wait for the pipeline"
+            "capture.window_frames = {}: between 1 and 64 frames are reassembled at once",
+            s.window_frames
         );
     }
-    let recv_buffer_bytes =
-        take_count(&mut section, "recv_buffer_bytes", 1)?.unwrap_or(8 << 20) as usize;
-    if let Some(k) = section.keys().next() {
+    if let Some(n) = s.packet_bytes.filter(|n| *n == 0 || *n > MAX_PAYLOAD) {
+        bail!("capture.packet_bytes = {n}: a DCA1000 packet carries 1 to {MAX_PAYLOAD} bytes");
+    }
+    if !(1..=4096).contains(&s.queue_frames) {
         bail!(
-            "capture: unknown key `{k}` for source `dca1000_udp` (cfg, bind, ground_truth, \
-             pacing, idle_timeout_s, start_timeout_s, max_frames, window_frames, packet_bytes, \
-             queue_frames, recv_buffer_bytes, {CFG_OPTION_KEYS})"
+            "capture.queue_frames = {}: between 1 and 4096 frames can wait for the pipeline",
+            s.queue_frames
         );
+    }
+    if s.recv_buffer_bytes == 0 {
+        bail!("capture.recv_buffer_bytes must be at least 1");
     }
     // Parse the .cfg now so a bad one is refused before anything starts.
     let settings = Dca1000UdpSettings {
-        cfg: cfg.into(),
+        cfg,
         options,
-        ground_truth,
-        bind,
+        ground_truth: read_ground_truth(s.ground_truth.as_deref())?,
+        bind: s.bind,
         idle_timeout,
         start_timeout,
-        max_frames,
-        window_frames,
-        packet_bytes,
-        queue_frames,
-        recv_buffer_bytes,
+        max_frames: s.max_frames,
+        window_frames: s.window_frames,
+        packet_bytes: s.packet_bytes,
+        queue_frames: s.queue_frames,
+        recv_buffer_bytes: s.recv_buffer_bytes,
     };
     let (radar, layout) = udp_layout(&settings)?;
     let idle_floor = Duration::from_secs_f64(radar.frame_period_s());
@@ -373,46 +410,31 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
     }
 }
 
-fn parse_replay(mut section: toml::Table) -> Result<ReplayOptions> {
-    let file =
-        take_string(&mut section, "file")?.context("capture.file: the recording to replay")?;
-    let speed = match section.remove("speed") {
-        None => None,
-        Some(v) => Some(
-            v.as_float()
-                .or_else(|| v.as_integer().map(|i| i as f64))
-                .filter(|s| *s > 0.0)
-                .context("capture.speed must be a positive number")?,
-        ),
-    };
-    // Live pacing replays at the recorded pace unless a speed is given.
-    let live = take_string(&mut section, "pacing")?
-        .map(|p| Pacing::parse(&p))
-        .transpose()?
-        == Some(Pacing::Live);
-    let speed = speed.or(live.then_some(1.0));
-    let topics = match section.remove("topics") {
-        None => Vec::new(),
-        Some(v) => v
-            .as_array()
-            .context("capture.topics must be an array of topic names")?
-            .iter()
-            .map(|t| {
-                t.as_str()
-                    .map(str::to_string)
-                    .context("capture.topics must list strings")
-            })
-            .collect::<Result<_>>()?,
-    };
-    if let Some(k) = section.keys().next() {
-        bail!("capture: unknown key `{k}` for source `mcap` (file, speed, topics, pacing)");
+/// `source = "mcap"`: a recording replayed into the pipeline.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct McapSection {
+    /// The recording to replay.
+    file: std::path::PathBuf,
+    /// Recorded pace times this; live pacing replays at the recorded pace unless given.
+    speed: Option<f64>,
+    #[serde(default)]
+    topics: Vec<String>,
+    pacing: Option<String>,
+}
+
+fn parse_replay(section: toml::Table) -> Result<ReplayOptions> {
+    let s: McapSection = section.try_into().context("capture (source `mcap`)")?;
+    if let Some(v) = s.speed.filter(|v| !(v.is_finite() && *v > 0.0)) {
+        bail!("capture.speed must be a positive number, got {v}");
     }
-    if !std::path::Path::new(&file).is_file() {
-        bail!("capture.file: {file} is not a readable file");
+    let speed = s.speed.or(live_pacing(s.pacing.as_deref())?.then_some(1.0));
+    if !s.file.is_file() {
+        bail!("capture.file: {} is not a readable file", s.file.display());
     }
     Ok(ReplayOptions {
-        file: file.into(),
-        topics,
+        file: s.file,
+        topics: s.topics,
         remap: Vec::new(),
         speed,
         progress: false,

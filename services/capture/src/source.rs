@@ -471,11 +471,15 @@ impl FrameSource for UdpSource {
                 .unwrap_or_else(|_| Err(SourceError::Stream("the receive thread panicked".into()))),
             None => Ok(StreamEnd::Stopped),
         };
+        let why = match end? {
+            StreamEnd::Idle => format!("no packet for {} s", self.cfg.idle_timeout.as_secs_f64()),
+            StreamEnd::Stopped => "stopped".into(),
+        };
         let s = self.stats();
         tracing::info!(
-            "DCA1000 UDP stream: {} frames published ({} complete, {} with lost samples, {} lost \
-             entirely, {} dropped behind the pipeline); packets: {} received, {} lost, {} \
-             duplicate, {} reordered, {} late, {} malformed; {} bytes zero-filled",
+            "DCA1000 UDP stream ended ({why}): {} frames published ({} complete, {} with lost \
+             samples, {} lost entirely, {} dropped behind the pipeline); packets: {} received, \
+             {} lost, {} duplicate, {} reordered, {} late, {} malformed; {} bytes zero-filled",
             self.published,
             s.frames_complete,
             s.frames_incomplete,
@@ -489,10 +493,7 @@ impl FrameSource for UdpSource {
             s.malformed,
             s.bytes_lost
         );
-        Ok(match end? {
-            StreamEnd::Idle => format!("no packet for {} s", self.cfg.idle_timeout.as_secs_f64()),
-            StreamEnd::Stopped => "stopped".into(),
-        })
+        Ok(why)
     }
 }
 
