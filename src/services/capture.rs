@@ -91,7 +91,7 @@ impl CfgKeys {
                 keys.insert(k.into(), v);
             }
         }
-        Ok(keys.try_into().context("capture")?)
+        keys.try_into().context("capture")
     }
 
     fn options(self) -> Result<CaptureOptions> {
