@@ -21,9 +21,9 @@ use std::sync::{Arc, Mutex};
 const MAX_SUBSCRIBERS: usize = 8;
 
 /// How many samples of a topic a subscriber may hold unread (`buffer`) and the publisher keeps
-/// for subscribers that join or rejoin (`history`, at most the buffer: iceoryx2 delivers it
-/// into the buffer). The history is what a restarted or stalled consumer takes back; the
-/// buffer lets one that stops for a while catch up without loss. Points and poses are small
+/// for subscribers that join (`history`, at most the buffer: iceoryx2 delivers it into the
+/// buffer). The history is what a restarted consumer takes back; the buffer lets one that
+/// stops for a while catch up without loss. Points and poses are small
 /// and get seconds of both; a multi-megabyte cube gets under a second and few subscribers,
 /// so its shared memory stays bounded (42 samples: 17 MB of wheelchair cubes, 63 MB of
 /// IWR1443 ones).
@@ -461,13 +461,13 @@ impl<T: Topic> TopicSubscriber<T> {
     fn create_port(
         service: &Service<T>,
         name: &str,
-        history: bool,
+        take_history: bool,
     ) -> Result<Subscriber<ipc::Service, [T::Element], T::Header>> {
         let depth = depth_of(T::NAME);
         // iceoryx2's default is the whole history.
         let history = match T::DELIVERY {
             Delivery::Latched => 1,
-            Delivery::Stream if history => depth.history,
+            Delivery::Stream if take_history => depth.history,
             Delivery::Stream => 0,
         };
         let builder = service
@@ -500,10 +500,10 @@ impl<T: Topic> TopicSubscriber<T> {
         node: &Node<ipc::Service>,
         sensor: &str,
         service: Service<T>,
-        history: bool,
+        take_history: bool,
     ) -> Result<Self> {
         let name = service_name(sensor, T::NAME);
-        let subscriber = Self::create_port(&service, &name, history)?;
+        let subscriber = Self::create_port(&service, &name, take_history)?;
         let event = open_event(node, sensor, T::NAME)?;
         let listener = event
             .listener_builder()
