@@ -221,8 +221,11 @@ fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
 }
 
 /// Walk the fields of a record body (the layouts of the MCAP spec) and check that each
-/// length-prefixed string, byte array and map fits in what is left of it. Records of fixed
-/// size, messages (their data is the rest of the body) and unknown opcodes declare none.
+/// length-prefixed string, byte array and map fits in what is left of it, and that a map or
+/// array is filled exactly by its entries (the crate reads whole entries until it has passed
+/// the declared length, so a length between entries would shift every field after it). Records
+/// of fixed size, messages (their data is the rest of the body) and unknown opcodes declare
+/// none.
 fn check_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
     use mcap::records::op;
     let mut f = Fields(body);
@@ -250,11 +253,11 @@ fn check_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
         }
         op::MESSAGE_INDEX => {
             f.fixed(2, "channel id")?;
-            f.prefixed("records")?;
+            f.entries(8 + 8, "records")?;
         }
         op::CHUNK_INDEX => {
             f.fixed(8 * 4, "times and offsets")?;
-            f.prefixed("message index offsets")?;
+            f.entries(2 + 8, "message index offsets")?;
             f.fixed(8, "message index length")?;
             f.string("compression")?;
         }
@@ -272,7 +275,7 @@ fn check_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
         }
         op::STATISTICS => {
             f.fixed(8 + 2 + 4 * 4 + 8 + 8, "counts and times")?;
-            f.prefixed("channel message counts")?;
+            f.entries(2 + 8, "channel message counts")?;
         }
         op::METADATA => {
             f.string("name")?;
@@ -313,6 +316,17 @@ impl<'a> Fields<'a> {
     fn prefixed_u64(&mut self, what: &str) -> Result<&'a [u8], String> {
         let len = u64::from_le_bytes(self.fixed(8, what)?.try_into().unwrap());
         self.fixed(usize::try_from(len).unwrap_or(usize::MAX), what)
+    }
+
+    /// A u32 byte length, then entries of `entry` bytes that fill exactly that many bytes.
+    fn entries(&mut self, entry: usize, what: &str) -> Result<(), String> {
+        let len = self.prefixed(what)?.len();
+        if len % entry != 0 {
+            return Err(format!(
+                "{what}: {len} bytes, not whole {entry}-byte entries"
+            ));
+        }
+        Ok(())
     }
 
     fn string(&mut self, what: &str) -> Result<(), String> {

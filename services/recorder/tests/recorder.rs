@@ -694,10 +694,31 @@ fn chunk_of_1_gib_zeros() -> Vec<u8> {
     file
 }
 
+/// The fuzzer's second finding: a chunk index whose message index offsets (10-byte entries)
+/// declare 8 bytes. The crate reads a whole entry, 2 bytes past them, so it takes the
+/// compression string's length from the next fields: 0xFFFF0000 here, reserved before it finds
+/// the bytes missing.
+fn chunk_index_with_a_short_offsets_map() -> Vec<u8> {
+    let mut index = vec![0u8; 8 * 4];
+    index.extend_from_slice(&8u32.to_le_bytes());
+    index.extend_from_slice(&[0; 8]); // "offsets"
+    index.extend_from_slice(&0u64.to_le_bytes()); // message index length
+    index.extend(mcap_string("")); // compression
+    index.extend_from_slice(&0xFFFFu64.to_le_bytes()); // compressed size
+    index.extend_from_slice(&0u64.to_le_bytes()); // uncompressed size
+    let mut header = mcap_string("");
+    header.extend(mcap_string("test"));
+    let mut file = mcap::MAGIC.to_vec();
+    file.extend(mcap_record(mcap::records::op::HEADER, &header));
+    file.extend(mcap_record(mcap::records::op::CHUNK_INDEX, &index));
+    file
+}
+
 /// Under a 2 GB address-space limit (`ulimit -v 2000000`) hostile files read as they do
-/// without one: the 30-byte header claiming 4 GiB gives its clear error, and the chunk of
-/// 1 GiB zeros reads in about 1 GiB (its decompressed buffer does not double to 2 GiB, its
-/// records are not all kept parsed). The test runs itself again in a child shell with the limit.
+/// without one: the 30-byte header claiming 4 GiB gives its clear error, the chunk index
+/// whose shifted fields claim 4 GiB is left out, and the chunk of 1 GiB zeros reads in about
+/// 1 GiB (its decompressed buffer does not double to 2 GiB, its records are not all kept
+/// parsed). The test runs itself again in a child shell with the limit.
 #[test]
 fn hostile_files_read_under_a_2_gb_memory_limit() {
     const CHILD_DIR: &str = "EGORADAR_RECORDER_TEST_UNDER_ULIMIT";
@@ -705,6 +726,8 @@ fn hostile_files_read_under_a_2_gb_memory_limit() {
         let dir = Path::new(&dir);
         let err = read_recording(&dir.join("header.mcap")).unwrap_err();
         println!("header: {err}");
+        let rep = read_recording(&dir.join("chunk_index.mcap")).unwrap();
+        println!("chunk index: stopped at {:?}", rep.stopped_at);
         let rep = read_recording(&dir.join("zeros.mcap")).unwrap();
         println!(
             "zeros: {} messages, {} chunks skipped",
@@ -715,6 +738,11 @@ fn hostile_files_read_under_a_2_gb_memory_limit() {
     }
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("header.mcap"), header_claiming_4_gib()).unwrap();
+    std::fs::write(
+        dir.path().join("chunk_index.mcap"),
+        chunk_index_with_a_short_offsets_map(),
+    )
+    .unwrap();
     std::fs::write(dir.path().join("zeros.mcap"), chunk_of_1_gib_zeros()).unwrap();
     let name = "hostile_files_read_under_a_2_gb_memory_limit";
     let out = std::process::Command::new("sh")
@@ -731,6 +759,7 @@ fn hostile_files_read_under_a_2_gb_memory_limit() {
         stdout.contains("header: ") && stdout.contains("not an MCAP file"),
         "{stdout}"
     );
+    assert!(stdout.contains("chunk index: stopped at Some"), "{stdout}");
     assert!(
         stdout.contains("zeros: 0 messages, 0 chunks skipped"),
         "{stdout}"
