@@ -1,18 +1,18 @@
 //! evaluator: collects the ground truth and the estimated trajectory as they stream by and,
 //! when both have ended, writes `metrics.json` and the plots into the run directory. With
 //! loop-closure descriptors in the run it also scores them against the ground truth
-//! (precision and recall of true revisits). It journals every pose it takes into the run
+//! (precision and recall of true revisits). It journals every message it takes into the run
 //! directory, so a restarted evaluator scores the whole run, not only what came after.
 
 use anyhow::{Context, Result};
 use egoradar_eval::{evaluate_detailed, write_report, EvalOptions};
 use egoradar_node::{
-    run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicSubscriber,
-    STATE_DIR,
+    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicSubscriber, STATE_DIR,
 };
 use egoradar_optimiser::{revisit_precision_recall, LoopDetectorConfig};
-use egoradar_types::frames::{parse_tum, TumFile, TumPose};
-use egoradar_types::msg::FRAME_MAP;
+use egoradar_recorder::Journal;
+use egoradar_types::frames::TumPose;
+use egoradar_types::msg::{GroundTruthPose, PoseStamped, TrajectoryHeader, FRAME_MAP};
 use egoradar_types::topics::{Descriptor, GroundTruth, LoopClosures, Trajectory};
 use std::collections::BTreeMap;
 
@@ -75,7 +75,6 @@ pub fn run(settings: Settings) -> Result<()> {
         loops_sub: &loops_sub,
         desc_sub: &desc_sub,
         run: RunSoFar::resume(&ctx)?,
-        descriptors: BTreeMap::new(),
     };
     // Loop closures are optional (no optimiser in the seed-000 pipeline): not awaited.
     let inputs = Inputs::new()
@@ -86,14 +85,17 @@ pub fn run(settings: Settings) -> Result<()> {
     if run_service(&ctx, &node, inputs, &mut collect)? == Ending::Stopped {
         return Ok(());
     }
-    let Collect {
-        run, descriptors, ..
-    } = collect;
-    evaluate(&ctx, settings, run, &descriptors)
+    evaluate(&ctx, settings, collect.run)
 }
 
+/// Journal tags: which input a record was.
+const GROUND_TRUTH: u8 = 1;
+const TRAJECTORY: u8 = 2;
+const LOOPS: u8 = 3;
+const DESCRIPTOR: u8 = 4;
+
 /// Everything the evaluator has seen of the run, journalled as it comes
-/// (`state/<process>.{groundtruth,odom,map}.tum`, `state/<process>.json`).
+/// (`state/<process>.journal`) so a restarted evaluator has it all again.
 struct RunSoFar {
     gt: BTreeMap<u64, TumPose>,
     // Keyed by stamp: a `map` trajectory republishes earlier poses after each loop closure,
@@ -102,71 +104,83 @@ struct RunSoFar {
     odom: BTreeMap<u64, TumPose>,
     map: BTreeMap<u64, TumPose>,
     loop_closures: u64,
-    journal: [TumFile; 3],
-    counts: Checkpoint,
+    descriptors: BTreeMap<u64, Vec<f32>>,
+    journal: Journal,
 }
-
-#[derive(serde::Serialize, serde::Deserialize)]
-struct Counts {
-    loop_closures: u64,
-}
-
-const GT: usize = 0;
-const ODOM: usize = 1;
-const MAP: usize = 2;
 
 impl RunSoFar {
     fn resume(ctx: &ProcessContext) -> Result<Self> {
-        let dir = ctx.run_dir.join(STATE_DIR);
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let mut stores: [BTreeMap<u64, TumPose>; 3] = Default::default();
-        let mut journal = Vec::new();
-        for (store, name) in stores.iter_mut().zip(["groundtruth", "odom", "map"]) {
-            let path = dir.join(format!("{}.{name}.tum", ctx.process));
-            if let Ok(text) = std::fs::read_to_string(&path) {
-                // A line cut by the crash is the only damage a journal can have: keep the rest.
-                let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
-                let poses =
-                    parse_tum(whole).with_context(|| format!("journal {}", path.display()))?;
-                store.extend(poses.into_iter().map(|p| (p.stamp_ns, p)));
+        let path = ctx
+            .run_dir
+            .join(STATE_DIR)
+            .join(format!("{}.journal", ctx.process));
+        let (journal, records) = Journal::open(&path)?;
+        let mut run = Self {
+            gt: BTreeMap::new(),
+            odom: BTreeMap::new(),
+            map: BTreeMap::new(),
+            loop_closures: 0,
+            descriptors: BTreeMap::new(),
+            journal,
+        };
+        let bad = |e: String| anyhow::anyhow!("journal {}: {e}", path.display());
+        for r in &records {
+            match r.tag {
+                GROUND_TRUTH => run.take_ground_truth(&r.decode::<GroundTruth>().map_err(bad)?.1),
+                TRAJECTORY => {
+                    let (h, poses) = r.decode::<Trajectory>().map_err(bad)?;
+                    run.take_trajectory(&h, &poses)
+                }
+                LOOPS => {
+                    run.loop_closures += r.decode::<LoopClosures>().map_err(bad)?.1.len() as u64
+                }
+                DESCRIPTOR => {
+                    let (h, d) = r.decode::<Descriptor>().map_err(bad)?;
+                    run.descriptors.insert(h.stream.stamp_ns, d);
+                }
+                other => anyhow::bail!("journal {}: unknown record tag {other}", path.display()),
             }
-            journal.push(
-                TumFile::open(&path, true)
-                    .with_context(|| format!("opening {}", path.display()))?,
-            );
         }
-        let counts = Checkpoint::new(&ctx.run_dir, &ctx.process);
-        let loop_closures = counts.load::<Counts>()?.map_or(0, |c| c.loop_closures);
-        let [gt, odom, map] = stores;
-        if !gt.is_empty() || !odom.is_empty() {
+        if !records.is_empty() {
             tracing::warn!(
                 "resuming after a restart with {} ground-truth poses, {} odom and {} map poses",
-                gt.len(),
-                odom.len(),
-                map.len()
+                run.gt.len(),
+                run.odom.len(),
+                run.map.len()
             );
         }
-        Ok(Self {
-            gt,
-            odom,
-            map,
-            loop_closures,
-            journal: journal
-                .try_into()
-                .map_err(|_| anyhow::anyhow!("three journals"))?,
-            counts,
-        })
+        Ok(run)
     }
 
-    fn take(&mut self, which: usize, pose: TumPose) -> Result<()> {
-        self.journal[which].write(&pose)?;
-        let store = match which {
-            GT => &mut self.gt,
-            ODOM => &mut self.odom,
-            _ => &mut self.map,
+    fn take_ground_truth(&mut self, poses: &[GroundTruthPose]) {
+        for g in poses {
+            let pose = TumPose {
+                stamp_ns: g.stamp_ns,
+                x: g.x_m,
+                y: g.y_m,
+                z: g.z_m,
+                yaw: g.yaw_rad,
+            };
+            self.gt.insert(pose.stamp_ns, pose);
+        }
+    }
+
+    fn take_trajectory(&mut self, h: &TrajectoryHeader, poses: &[PoseStamped]) {
+        let est = if h.frame == FRAME_MAP {
+            &mut self.map
+        } else {
+            &mut self.odom
         };
-        store.insert(pose.stamp_ns, pose);
-        Ok(())
+        for p in poses {
+            let pose = TumPose {
+                stamp_ns: p.stamp_ns,
+                x: p.x_m,
+                y: p.y_m,
+                z: 0.0,
+                yaw: p.yaw_rad,
+            };
+            est.insert(p.stamp_ns, pose);
+        }
     }
 }
 
@@ -176,56 +190,36 @@ struct Collect<'a> {
     loops_sub: &'a TopicSubscriber<LoopClosures>,
     desc_sub: &'a TopicSubscriber<Descriptor>,
     run: RunSoFar,
-    descriptors: BTreeMap<u64, Vec<f32>>,
 }
 
 impl Service for Collect<'_> {
     fn on_wake(&mut self) -> Result<()> {
         let run = &mut self.run;
-        self.gt_sub.drain(|_, poses| {
-            for g in poses {
-                let pose = TumPose {
-                    stamp_ns: g.stamp_ns,
-                    x: g.x_m,
-                    y: g.y_m,
-                    z: g.z_m,
-                    yaw: g.yaw_rad,
-                };
-                run.take(GT, pose)?;
+        self.gt_sub.drain(|h, poses| {
+            if !h.stream.is_end_of_stream() {
+                run.journal.append::<GroundTruth>(GROUND_TRUTH, h, poses)?;
+                run.take_ground_truth(poses);
             }
             Ok(())
         })?;
         self.traj_sub.drain(|h, poses| {
-            let which = if h.frame == FRAME_MAP { MAP } else { ODOM };
-            for p in poses {
-                let pose = TumPose {
-                    stamp_ns: p.stamp_ns,
-                    x: p.x_m,
-                    y: p.y_m,
-                    z: 0.0,
-                    yaw: p.yaw_rad,
-                };
-                run.take(which, pose)?;
+            if !h.stream.is_end_of_stream() {
+                run.journal.append::<Trajectory>(TRAJECTORY, h, poses)?;
+                run.take_trajectory(h, poses);
             }
             Ok(())
         })?;
-        let mut new_loops = 0;
         self.loops_sub.drain(|h, l| {
             if !h.stream.is_end_of_stream() {
-                new_loops += l.len() as u64;
+                run.journal.append::<LoopClosures>(LOOPS, h, l)?;
+                run.loop_closures += l.len() as u64;
             }
             Ok(())
         })?;
-        if new_loops > 0 {
-            run.loop_closures += new_loops;
-            run.counts.save(&Counts {
-                loop_closures: run.loop_closures,
-            })?;
-        }
-        let descriptors = &mut self.descriptors;
         self.desc_sub.drain(|h, d| {
             if !h.stream.is_end_of_stream() && !d.is_empty() {
-                descriptors.insert(h.stream.stamp_ns, d.to_vec());
+                run.journal.append::<Descriptor>(DESCRIPTOR, h, d)?;
+                run.descriptors.insert(h.stream.stamp_ns, d.to_vec());
             }
             Ok(())
         })?;
@@ -246,17 +240,13 @@ impl Counters for Collect<'_> {
 }
 
 /// Both streams have ended: score the run and write the report.
-fn evaluate(
-    ctx: &ProcessContext,
-    settings: Settings,
-    run: RunSoFar,
-    descriptors: &BTreeMap<u64, Vec<f32>>,
-) -> Result<()> {
+fn evaluate(ctx: &ProcessContext, settings: Settings, run: RunSoFar) -> Result<()> {
     let RunSoFar {
         gt,
         odom,
         map,
         loop_closures,
+        descriptors,
         ..
     } = run;
     let gt: Vec<TumPose> = gt.into_values().collect();
@@ -284,7 +274,7 @@ fn evaluate(
     });
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
     let mut json = serde_json::to_value(&evaluation.metrics)?;
-    if let Some(score) = score_descriptors(&gt, descriptors, &settings.revisit)? {
+    if let Some(score) = score_descriptors(&gt, &descriptors, &settings.revisit)? {
         tracing::info!("descriptor against ground truth: {score}");
         json["descriptor_revisit"] = score;
     }
