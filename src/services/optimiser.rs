@@ -59,7 +59,9 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
         odometry: &odometry,
         descriptors: &descriptors,
         keypoints: &keypoints,
-        trajectory: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 4096)?,
+        // Sized for the poses as they come; republishing the whole trajectory after a loop
+        // closure grows the samples by powers of two as the run grows.
+        trajectory: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 256)?,
         loops_out: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 1)?,
         detector: LoopDetector::new(settings.loops)?,
         graph: Optimiser::new(settings.graph),

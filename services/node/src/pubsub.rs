@@ -47,9 +47,8 @@ pub fn depth_of(topic: &str) -> Depth {
         "range_azimuth" | "range_doppler" => d(16, 16, MAX_SUBSCRIBERS),
         "config" => d(1, 1, MAX_SUBSCRIBERS),
         "health" => d(16, 0, MAX_SUBSCRIBERS),
-        // The optimiser republishes the whole trajectory after a loop closure.
-        "trajectory" => d(32, 32, MAX_SUBSCRIBERS),
-        // Points and poses: a few kilobytes; 6.4 s at 10 Hz.
+        // Points and poses: a few kilobytes (the optimiser's whole trajectory after a loop
+        // closure grows its publisher's samples with it); 6.4 s at 10 Hz.
         _ => d(64, 64, MAX_SUBSCRIBERS),
     }
 }
