@@ -95,3 +95,56 @@ pub fn write_dca1000_capture(dir: &Path, frames: usize) {
     )
     .unwrap();
 }
+
+/// The pids of the running `egoradar service NAME --config RUN_DIR/config/NAME.toml` of a run
+/// (one normally; none while the launcher restarts it).
+pub fn service_pids(run_dir: &Path, name: &str) -> Vec<u32> {
+    let mut configs = vec![run_dir.join("config").join(format!("{name}.toml"))];
+    if let Ok(c) = run_dir.canonicalize() {
+        configs.push(c.join("config").join(format!("{name}.toml")));
+    }
+    let configs: Vec<Vec<u8>> = configs
+        .iter()
+        .map(|c| c.to_string_lossy().into_owned().into_bytes())
+        .collect();
+    let mut pids = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in entries.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
+        if args.windows(4).any(|w| {
+            w[0] == b"service"
+                && w[1] == name.as_bytes()
+                && w[2] == b"--config"
+                && configs.iter().any(|c| c.as_slice() == w[3])
+        }) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Poses (non-comment lines) in a TUM file written so far: 0 while it does not exist.
+pub fn tum_pose_count(path: &Path) -> usize {
+    std::fs::read_to_string(path)
+        .map(|t| {
+            t.lines()
+                .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+/// The last `lines` lines of a file (for failure messages).
+pub fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
