@@ -145,6 +145,8 @@ pub struct TopicPublisher<T: Topic> {
     /// Deliveries dropped because a subscriber's buffer stayed full past the deadline.
     dropped: Arc<AtomicU64>,
     stalls: Arc<Mutex<Stalls>>,
+    /// The most subscribers seen at once (lossless: one missing is waited for).
+    most_subscribers: usize,
     service: String,
 }
 
@@ -227,6 +229,7 @@ impl<T: Topic> TopicPublisher<T> {
             seq: 0,
             dropped,
             stalls,
+            most_subscribers: 0,
             service: name,
         };
         if matches!(pacing, Pacing::Lossless { .. }) {
@@ -368,10 +371,47 @@ impl<T: Topic> TopicPublisher<T> {
         Ok(())
     }
 
+    /// Lossless delivery: a subscriber that went away mid-stream (crashed, or killed as hung)
+    /// is waited for, up to the deadline, so that what is sent while it restarts stays within
+    /// the history its restart takes back, rather than run on past it. Not for the end of
+    /// stream: a subscriber that has all it needs may leave before it.
+    fn wait_for_departed_subscribers(&mut self, end_of_stream: bool) {
+        let Pacing::Lossless { deadline } = self.pacing else {
+            return;
+        };
+        let now = self.subscribers();
+        if end_of_stream || now >= self.most_subscribers {
+            self.most_subscribers = self.most_subscribers.max(now);
+            return;
+        }
+        let start = std::time::Instant::now();
+        while self.subscribers() < self.most_subscribers && start.elapsed() < deadline {
+            crate::health::mark_progress();
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let back = self.subscribers();
+        if back < self.most_subscribers {
+            tracing::warn!(
+                "{}: {} of {} subscribers gone for {deadline:?}: going on without them",
+                self.service,
+                self.most_subscribers - back,
+                self.most_subscribers
+            );
+        } else {
+            tracing::info!(
+                "{}: a subscriber came back after {:?}",
+                self.service,
+                start.elapsed()
+            );
+        }
+        self.most_subscribers = back;
+    }
+
     fn send(
         &mut self,
         sample: iceoryx2::sample_mut::SampleMut<ipc::Service, [T::Element], T::Header>,
     ) -> Result<()> {
+        self.wait_for_departed_subscribers(sample.user_header().stream().is_end_of_stream());
         let subscribers = self._service.dynamic_config().number_of_subscribers();
         let recipients = sample
             .send()

@@ -36,15 +36,13 @@ impl Wakeup {
     }
 
     /// Sleep until a listener fires or `timeout` passes. `false` once SIGINT/SIGTERM arrived:
-    /// the caller should finish up.
+    /// the caller should finish up. Any other signal that cuts the wait short (SIGCONT after a
+    /// SIGSTOP, a debugger's) is only a wake-up.
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
         let run = self
             .waitset
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
             .map_err(|e| anyhow!("waitset: {e:?}"))?;
-        Ok(!matches!(
-            run,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ))
+        Ok(!matches!(run, WaitSetRunResult::TerminationRequest))
     }
 }
