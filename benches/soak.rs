@@ -294,8 +294,10 @@ fn tum_stamps(path: &Path) -> BTreeSet<u64> {
 
 #[derive(Default)]
 struct Instance {
-    first_seen: Option<Instant>,
-    samples: Vec<(Instant, u64)>,
+    /// Wall ns.
+    first_seen: u64,
+    /// (wall ns, RssAnon KiB)
+    samples: Vec<(u64, u64)>,
 }
 
 #[derive(Default)]
@@ -323,7 +325,7 @@ fn monitor(run_dir: PathBuf, state: Arc<Mutex<Monitor>>, stop: Arc<AtomicBool>) 
         {
             let mut m = state.lock().unwrap();
             m.poses.extend(poses.into_iter().map(|s| (seen, s)));
-            let at = Instant::now();
+            let at = now_ns();
             for (p, pid, rss) in readings {
                 let list = m.memory.entry(p.to_string()).or_default();
                 let i = match list.iter().position(|(q, _)| *q == pid) {
@@ -332,7 +334,7 @@ fn monitor(run_dir: PathBuf, state: Arc<Mutex<Monitor>>, stop: Arc<AtomicBool>) 
                         list.push((
                             pid,
                             Instance {
-                                first_seen: Some(at),
+                                first_seen: at,
                                 samples: Vec::new(),
                             },
                         ));
@@ -810,16 +812,30 @@ fn report(
     }
 
     println!();
-    println!("resident memory per process (RssAnon from /proc, MiB; growth per hour of instances that lived >= 120 s)");
+    // The stream's end: the last pose. After it the processes finish (the evaluator computes
+    // the metrics and draws the plots, the recorder writes its summary): memory then is not
+    // the steady state, and is printed apart.
+    let eos_ns = m.poses.last().map_or(u64::MAX, |p| p.0);
+    let mut samples_tsv = String::from("process\tpid\twall_ns\trss_anon_kib\n");
+    for (p, list) in &m.memory {
+        for (pid, inst) in list {
+            for (t, kib) in &inst.samples {
+                samples_tsv += &format!("{p}\t{pid}\t{t}\t{kib}\n");
+            }
+        }
+    }
+    let _ = std::fs::write(run_dir.join("soak_memory.tsv"), samples_tsv);
+    println!("resident memory per process (RssAnon from /proc every second, MiB, until the last pose; growth per hour of instances that lived >= 120 s; samples in RUN_DIR/soak_memory.tsv)");
     println!(
-        "{:<10} {:>5} {:>5} {:>6} | {:>27} | {:>27} | {:>8}",
+        "{:<10} {:>5} {:>5} {:>6} | {:>27} | {:>27} | {:>9} | {:>14}",
         "process",
         "inst",
         "rest.",
         "hung",
         "first instance start>end (life)",
         "last instance start>end (life)",
-        "max MiB/h"
+        "max MiB/h",
+        "after end, peak"
     );
     let procs = summary["processes"].as_array().cloned().unwrap_or_default();
     for p in PROCESSES {
@@ -832,19 +848,18 @@ fn report(
             println!("{p:<10} never seen");
             continue;
         };
+        let warm_up = WARM_UP.as_nanos() as u64;
         let describe = |inst: &Instance| -> (String, Option<f64>) {
-            let Some(first) = inst.first_seen else {
-                return ("-".into(), None);
-            };
+            let first = inst.first_seen;
             let start = inst
                 .samples
                 .iter()
-                .find(|(t, _)| t.duration_since(first) >= WARM_UP);
-            let end = inst.samples.last();
+                .find(|(t, _)| *t >= first + warm_up && *t <= eos_ns);
+            let end = inst.samples.iter().rev().find(|(t, _)| *t <= eos_ns);
             match (start, end) {
                 (Some(&(t0, s)), Some(&(t1, e))) => {
-                    let life = t1.duration_since(first).as_secs_f64();
-                    let span = t1.duration_since(t0).as_secs_f64();
+                    let life = (t1 - first) as f64 * 1e-9;
+                    let span = (t1 - t0) as f64 * 1e-9;
                     let rate = (life >= 120.0 && span > 0.0)
                         .then(|| (e as f64 - s as f64) / 1024.0 / span * 3600.0);
                     (
@@ -874,15 +889,22 @@ fn report(
             .filter_map(|(_, i)| describe(i).1)
             .fold(None::<f64>, |acc, r| Some(acc.map_or(r, |a| a.max(r))));
         let _ = (r0, r1);
+        let after = list
+            .iter()
+            .flat_map(|(_, i)| i.samples.iter())
+            .filter(|(t, _)| *t > eos_ns)
+            .map(|x| x.1)
+            .max();
         println!(
-            "{:<10} {:>5} {:>5} {:>6} | {:>27} | {:>27} | {:>8}",
+            "{:<10} {:>5} {:>5} {:>6} | {:>27} | {:>27} | {:>9} | {:>14}",
             p,
             list.len(),
             restarts.0,
             restarts.1,
             first,
             last,
-            max_rate.map_or("-".into(), |r| format!("{r:+.2}"))
+            max_rate.map_or("-".into(), |r| format!("{r:+.2}")),
+            after.map_or("-".into(), |k| format!("{:.1}", k as f64 / 1024.0))
         );
     }
     // The same from the processes' own health reports (RssAnon + RssFile), as a cross-check.
