@@ -80,10 +80,18 @@ pub fn tum_line(p: &TumPose) -> String {
     )
 }
 
-/// Format poses as a TUM file, with its header comment.
-pub fn format_tum(poses: &[TumPose]) -> String {
-    let mut out = String::with_capacity(poses.len() * 80 + 40);
-    out.push_str("# timestamp tx ty tz qx qy qz qw\n");
+/// The header comment of a TUM file of `base_link` poses in `frame` (`odom` or `map`).
+pub fn tum_header(frame: &str) -> String {
+    format!(
+        "# pose of base_link in {frame} (REP 105), rotation about z only\n\
+         # timestamp tx ty tz qx qy qz qw\n"
+    )
+}
+
+/// Format poses of `base_link` in `frame` as a TUM file, with its header comment.
+pub fn format_tum(frame: &str, poses: &[TumPose]) -> String {
+    let mut out = String::with_capacity(poses.len() * 80 + 120);
+    out.push_str(&tum_header(frame));
     for p in poses {
         out.push_str(&tum_line(p));
     }
@@ -92,11 +100,11 @@ pub fn format_tum(poses: &[TumPose]) -> String {
 
 /// A TUM file written pose by pose as a run goes, each line flushed so a crash loses none.
 /// A restarted writer appends to what its earlier instance wrote (`append`); a new file
-/// starts with the header line.
+/// starts with the header comment, which names `frame`.
 pub struct TumFile(std::io::BufWriter<std::fs::File>);
 
 impl TumFile {
-    pub fn open(path: &std::path::Path, append: bool) -> std::io::Result<Self> {
+    pub fn open(path: &std::path::Path, frame: &str, append: bool) -> std::io::Result<Self> {
         use std::io::Write;
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -107,7 +115,7 @@ impl TumFile {
         let fresh = file.metadata()?.len() == 0;
         let mut out = std::io::BufWriter::new(file);
         if fresh {
-            out.write_all(format_tum(&[]).as_bytes())?;
+            out.write_all(tum_header(frame).as_bytes())?;
         }
         Ok(Self(out))
     }
@@ -205,7 +213,7 @@ mod tests {
         #[test]
         fn tum_round_trips(x in -100.0..100.0f64, y in -100.0..100.0f64, yaw in -3.1..3.1f64, t in 0u64..10_000_000_000_000) {
             let p = TumPose { stamp_ns: t, x, y, z: 0.7, yaw };
-            let back = parse_tum(&format_tum(&[p])).unwrap();
+            let back = parse_tum(&format_tum("odom", &[p])).unwrap();
             prop_assert_eq!(back.len(), 1);
             prop_assert_eq!(back[0].stamp_ns, t);
             prop_assert!((back[0].x - x).abs() < 1e-5 && (back[0].yaw - yaw).abs() < 1e-6);

@@ -102,7 +102,7 @@ impl PoseStream {
             None => Continuation::fresh(),
         };
         let path = ctx.run_dir.join(file);
-        let tum = TumFile::open(&path, last.is_some())
+        let tum = TumFile::open(&path, "odom", last.is_some())
             .with_context(|| format!("opening {}", path.display()))?;
         Ok(Self {
             odometry: TopicPublisher::new(node, &ctx.sensor, ctx.pacing, 1)?,

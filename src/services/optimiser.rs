@@ -168,7 +168,10 @@ impl Service for LoopClosing<'_> {
             let p = self.run_dir.join(name);
             std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))
         };
-        write("trajectory.tum", format_tum(&self.graph.trajectory_tum()))?;
+        write(
+            "trajectory.tum",
+            format_tum("map", &self.graph.trajectory_tum()),
+        )?;
         write("posegraph.g2o", self.graph.to_g2o())?;
         self.trajectory.end_of_stream(self.last_stamp)?;
         self.loops_out.end_of_stream(self.last_stamp)?;

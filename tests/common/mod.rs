@@ -91,7 +91,7 @@ pub fn write_dca1000_capture(dir: &Path, frames: usize) {
     w.finish().unwrap();
     std::fs::write(
         dir.join("ground_truth.tum"),
-        egoradar_types::frames::format_tum(&sim.ground_truth_tum()),
+        egoradar_types::frames::format_tum("odom", &sim.ground_truth_tum()),
     )
     .unwrap();
 }

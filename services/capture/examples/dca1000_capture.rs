@@ -85,7 +85,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     w.finish()?;
     std::fs::write(
         out.join("ground_truth.tum"),
-        egoradar_types::frames::format_tum(&sim.ground_truth_tum()),
+        egoradar_types::frames::format_tum("odom", &sim.ground_truth_tum()),
     )?;
     println!(
         "{} frames of {} ({}) in {}",

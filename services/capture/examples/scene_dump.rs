@@ -50,7 +50,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::write(dir.join("walls.csv"), csv)?;
     std::fs::write(
         dir.join("ground_truth.tum"),
-        format_tum(&sim.ground_truth_tum()),
+        format_tum("odom", &sim.ground_truth_tum()),
     )?;
     println!(
         "{} scatterers, {} walls, {} frames written to {}",

@@ -195,7 +195,7 @@ pub fn export_simulation(
 
     let ground_truth = dir.join(GROUND_TRUTH_FILE);
     let mut gt = BufWriter::new(File::create(&ground_truth).map_err(io_err(&ground_truth))?);
-    gt.write_all(b"# timestamp tx ty tz qx qy qz qw\n")
+    gt.write_all(egoradar_types::frames::tum_header("odom").as_bytes())
         .map_err(io_err(&ground_truth))?;
     for p in sim.ground_truth_tum() {
         gt.write_all(exact_tum_line(&p).as_bytes())

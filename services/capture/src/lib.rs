@@ -333,9 +333,9 @@ impl Simulator {
         (k as f64 * 1e9 / self.radar.frame_rate_hz).round() as u64
     }
 
-    /// Ground truth of `base_link` in `odom` at the start stamp of frame `k` (the platform
-    /// starts at the identity); `z_m` is the radar's height above the floor (the mount height,
-    /// which is the flight height for the drone).
+    /// Ground truth of `base_link` in `odom` at the start stamp of frame `k` (REP 105: `odom`
+    /// starts at the platform's first pose, so `z_m` is 0 for the wheelchair and for the drone
+    /// flying at constant height; the radar's height is in the `base_link` -> radar mount).
     pub fn ground_truth(&self, k: usize) -> GroundTruthPose {
         let t = self.frame_time_s(k);
         let pose = self.trajectory.pose(t);
@@ -344,7 +344,7 @@ impl Simulator {
             stamp_ns: self.frame_stamp_ns(k),
             x_m: pose.x,
             y_m: pose.y,
-            z_m: self.radar.mount.height_m,
+            z_m: 0.0,
             yaw_rad: pose.yaw,
             vx_mps: v.vx_mps,
             vy_mps: v.vy_mps,

@@ -290,8 +290,8 @@ fn plots_are_valid_png_with_text_or_without() {
     assert!(png_size(&std::fs::read(&report.errors_png).unwrap()).is_some());
     // And the TUM files the rest of the system writes go through the file API.
     let (g, e) = (dir.path().join("gt.tum"), dir.path().join("est.tum"));
-    std::fs::write(&g, format_tum(&gt)).unwrap();
-    std::fs::write(&e, format_tum(&est)).unwrap();
+    std::fs::write(&g, format_tum("odom", &gt)).unwrap();
+    std::fs::write(&e, format_tum("odom", &est)).unwrap();
     let from_files = egoradar_eval::evaluate_files(&g, &e, &EvalOptions::default()).unwrap();
     assert_eq!(from_files.metrics.frames, 150);
     assert!((from_files.metrics.ate_max_m - ev.metrics.ate_max_m).abs() < 1e-5);

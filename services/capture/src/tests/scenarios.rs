@@ -100,7 +100,10 @@ fn pillars_at_1_kmh_for_10_m_is_360_frames_at_10_hz() {
         (g0.stamp_ns, g0.x_m, g0.y_m, g0.yaw_rad),
         (0, 0.0, 0.0, 0.0)
     );
-    assert!((g0.z_m - 0.7).abs() < 1e-12);
+    assert_eq!(
+        g0.z_m, 0.0,
+        "base_link in odom (REP 105), not the radar height"
+    );
     let last = slow.ground_truth(359);
     assert_eq!(last.stamp_ns, 35_900_000_000);
     assert!((last.x_m - 35.9 / 3.6).abs() < 1e-9 && last.y_m == 0.0);
