@@ -18,7 +18,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
-    GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn,
+    FusedConfig, FusedFrame, FusedOdometry, GridOdometry, GridOdometryConfig, IcpOdometry,
+    MatcherConfig, MeasuredTurn,
 };
 use egoradar_recorder::{read_recording_with, RecordedMessage, TypedReader};
 use egoradar_tracker::{EstimatedTurn, Tracker, TrackerConfig};
@@ -186,6 +187,43 @@ fn run_icp(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> 
     Ok((est, invalid, odo.keyframes()))
 }
 
+/// The fused odometry over the recorded tracks, detections, maps and keypoints.
+fn run_fused(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
+    let cfg: FusedConfig = toml::from_str(settings).context("fused settings")?;
+    let radar = rec
+        .radar
+        .as_deref()
+        .context("the recording has no radar configuration")?;
+    let m = RadarConfig::from_toml(radar)?.mount;
+    let mut odo = FusedOdometry::new(cfg, Se2::new(m.x_m, m.y_m, m.yaw_rad))?;
+    let (mut est, mut invalid) = (Vec::new(), 0);
+    let none = Vec::new();
+    for (&stamp, tracks) in &rec.tracks {
+        let frame = FusedFrame {
+            stamp_ns: stamp,
+            tracks,
+            turn: rec.turns.get(&stamp).copied(),
+            detections: rec.detections.get(&stamp).unwrap_or(&none),
+            map: rec.maps.get(&stamp).map(|(h, p)| (h, p.as_slice())),
+            keypoints: rec.keypoints.get(&stamp).unwrap_or(&none),
+        };
+        match odo.process(&frame) {
+            Ok(Some(out)) => {
+                invalid += (out.odometry.flags != 0) as u32;
+                est.push(estimate(
+                    stamp,
+                    out.odometry.pose,
+                    format!("{:?}", out.sources),
+                ));
+            }
+            Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
+            Err(e) => eprintln!("frame at {stamp} ns: {e}"),
+        }
+    }
+    eprintln!("steps by source: {:?}", odo.counts());
+    Ok((est, invalid, 0))
+}
+
 /// The tracker re-run over the recorded detections with the radar's defaults and
 /// `overrides` (TOML of its settings), as the pipeline's tracker process does: the tracks of
 /// each frame, and the turn it applied to them, rad.
@@ -270,7 +308,8 @@ fn report_turns(
 }
 
 fn main() -> Result<()> {
-    let usage = "usage: odometry_turns RUN_DIR grid|icp [key=value ...] [tracker.key=value ...]";
+    let usage =
+        "usage: odometry_turns RUN_DIR grid|icp|fused [key=value ...] [tracker.key=value ...]";
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().context(usage)?);
     let method = args.next().context(usage)?;
@@ -296,7 +335,7 @@ fn main() -> Result<()> {
     if let Some((at, why)) = &report.stopped_at {
         eprintln!("{}: read up to byte {at} ({why})", recording.display());
     }
-    if rec.retrack || method == "icp" && rec.tracks.is_empty() {
+    if rec.retrack || method != "grid" && rec.tracks.is_empty() {
         let overrides: Vec<&str> = tracker_args
             .iter()
             .map(|a| a.trim_start_matches("tracker."))
@@ -322,6 +361,7 @@ fn main() -> Result<()> {
     let (est, invalid, keyframes) = match method.as_str() {
         "grid" => run_grid(&rec, &settings)?,
         "icp" => run_icp(&rec, &settings)?,
+        "fused" => run_fused(&rec, &settings)?,
         other => bail!("method `{other}`: {usage}"),
     };
     let notes: Vec<String> = est.iter().map(|e| e.note.clone()).collect();

@@ -343,8 +343,8 @@ fn a_recording_replayed_into_a_second_pipeline_gives_the_identical_trajectory() 
     let b = std::fs::read(replayed.join("trajectory.tum")).unwrap();
     assert_eq!(
         a.iter().filter(|&&c| c == b'\n').count(),
-        41,
-        "header + 40 poses"
+        42,
+        "two header lines (frame, columns) + 40 poses"
     );
     assert!(a == b, "byte-identical trajectory.tum\n{}", logs(&replayed));
     let metrics: serde_json::Value =

@@ -251,6 +251,8 @@ impl TracksHeader {
 /// Odometry methods.
 pub const ODOMETRY_ICP: u32 = 0;
 pub const ODOMETRY_GRID_SEARCH: u32 = 1;
+/// The fused matcher (registrations and the Doppler and turn measurements combined).
+pub const ODOMETRY_FUSED: u32 = 2;
 
 /// One SE(2) step of the platform between two frames, in the earlier frame's `base_link`.
 #[repr(C)]

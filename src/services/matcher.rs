@@ -8,23 +8,27 @@
 use super::RadarConfigWatch;
 use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
-    Continuation, GridOdometry, GridOdometryConfig, IcpOdometry, MatcherConfig, MeasuredTurn,
-    OdometryConfig, OdometryOutput, PoseCheckpoint, Twist,
+    Continuation, FusedConfig, FusedFrame, FusedOdometry, GridOdometry, GridOdometryConfig,
+    IcpOdometry, MatcherConfig, MeasuredTurn, OdometryConfig, OdometryOutput, PoseCheckpoint,
+    Twist,
 };
 use egoradar_node::{
     run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
     TopicSubscriber,
 };
 use egoradar_types::frames::{TumFile, TumPose};
-use egoradar_types::msg::{Detection, PoseStamped, RangeAzimuthHeader, FLAG_INVALID, FRAME_ODOM};
-use egoradar_types::topics::{Keypoints, Odometry, RangeAzimuth, Tracks, Trajectory};
+use egoradar_types::msg::{
+    Detection, PoseStamped, RangeAzimuthHeader, Track, FLAG_INVALID, FRAME_ODOM,
+};
+use egoradar_types::topics::{Detections, Keypoints, Odometry, RangeAzimuth, Tracks, Trajectory};
 use egoradar_types::Se2;
 use iceoryx2::prelude::*;
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 
 pub enum Method {
     Icp(MatcherConfig),
     Grid(GridOdometryConfig),
+    Fused(Box<FusedConfig>),
 }
 
 pub struct Settings {
@@ -33,7 +37,7 @@ pub struct Settings {
 }
 
 pub fn parse(mut section: toml::Table) -> Result<Settings> {
-    let method = super::take_string(&mut section, "method")?.unwrap_or_else(|| "icp".into());
+    let method = super::take_string(&mut section, "method")?.unwrap_or_else(|| "fused".into());
     let output = super::take_string(&mut section, "trajectory_file")?
         .unwrap_or_else(|| "trajectory.tum".into());
     let method = match method.as_str() {
@@ -49,7 +53,15 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
             GridOdometry::new(config.clone(), Se2::IDENTITY)?;
             Method::Grid(config)
         }
-        other => bail!("matcher.method `{other}`: expected `icp` (seed 000) or `grid` (seed 001)"),
+        "fused" => {
+            let config: FusedConfig =
+                section.try_into().context("matcher (fused) configuration")?;
+            FusedOdometry::new(config.clone(), Se2::IDENTITY)?;
+            Method::Fused(Box::new(config))
+        }
+        other => bail!(
+            "matcher.method `{other}`: expected `fused` (the default), `icp` (seed 000) or `grid` (seed 001)"
+        ),
     };
     Ok(Settings { method, output })
 }
@@ -227,6 +239,7 @@ pub fn run(settings: Settings) -> Result<()> {
     match settings.method {
         Method::Icp(cfg) => run_icp(&ctx, &node, cfg, &settings.output),
         Method::Grid(cfg) => run_grid(&ctx, &node, cfg, &settings.output),
+        Method::Fused(cfg) => run_fused(&ctx, &node, *cfg, &settings.output),
     }
 }
 
@@ -437,5 +450,215 @@ impl Counters for GridMatching<'_> {
         out.push(("matcher.unpaired".into(), self.unpaired));
         out.push(("matcher.keyframes".into(), keyframes));
         out.push(("matcher.doppler_fused".into(), doppler_fused));
+    }
+}
+
+/// The default: tracks, detections, maps and keypoints → the fused odometry. The four topics
+/// of a frame are paired by stamp; a frame is matched once every topic has delivered it or
+/// a later frame (streams arrive in order, so what is missing then is lost), with what it has.
+struct FusedMatching<'a> {
+    radar_config: &'a RadarConfigWatch,
+    tracks: &'a TopicSubscriber<Tracks>,
+    detections: &'a TopicSubscriber<Detections>,
+    maps: &'a TopicSubscriber<RangeAzimuth>,
+    keypoints: &'a TopicSubscriber<Keypoints>,
+    cfg: FusedConfig,
+    fused: Option<FusedOdometry>,
+    poses: PoseStream,
+    pending: BTreeMap<u64, PendingFrame>,
+    /// The newest stamp each topic delivered: tracks, detections, maps, keypoints.
+    newest: [Option<u64>; 4],
+    errors: u64,
+    incomplete: u64,
+}
+
+#[derive(Default)]
+struct PendingFrame {
+    tracks: Option<(Vec<Track>, Option<MeasuredTurn>)>,
+    detections: Option<Vec<Detection>>,
+    map: Option<(RangeAzimuthHeader, Vec<f32>)>,
+    keypoints: Option<Vec<Detection>>,
+}
+
+impl PendingFrame {
+    fn complete(&self, grid: bool) -> bool {
+        self.tracks.is_some()
+            && self.detections.is_some()
+            && (!grid || (self.map.is_some() && self.keypoints.is_some()))
+    }
+}
+
+fn run_fused(
+    ctx: &ProcessContext,
+    node: &Node<ipc::Service>,
+    cfg: FusedConfig,
+    file: &str,
+) -> Result<()> {
+    let radar_config = RadarConfigWatch::new(node, ctx)?;
+    let tracks = TopicSubscriber::<Tracks>::new(node, &ctx.sensor, ctx.pacing)?;
+    let detections = TopicSubscriber::<Detections>::new(node, &ctx.sensor, ctx.pacing)?;
+    let maps = TopicSubscriber::<RangeAzimuth>::new(node, &ctx.sensor, ctx.pacing)?;
+    let keypoints = TopicSubscriber::<Keypoints>::new(node, &ctx.sensor, ctx.pacing)?;
+    let mut matching = FusedMatching {
+        radar_config: &radar_config,
+        tracks: &tracks,
+        detections: &detections,
+        maps: &maps,
+        keypoints: &keypoints,
+        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
+        cfg,
+        fused: None,
+        pending: BTreeMap::new(),
+        newest: [None; 4],
+        errors: 0,
+        incomplete: 0,
+    };
+    let mut inputs = Inputs::new().stream(&tracks).stream(&detections);
+    if matching.cfg.grid_search {
+        inputs = inputs.stream(&maps).stream(&keypoints);
+    }
+    run_service(ctx, node, inputs.optional(&radar_config), &mut matching)?;
+    Ok(())
+}
+
+impl FusedMatching<'_> {
+    fn take_inputs(&mut self) -> Result<()> {
+        let (pending, newest) = (&mut self.pending, &mut self.newest);
+        self.tracks.drain(|h, ts| {
+            let stamp = h.stream.stamp_ns;
+            if !h.stream.is_end_of_stream() {
+                let turn = h
+                    .measured_turn()
+                    .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
+                        since_stamp_ns,
+                        yaw_rad,
+                    });
+                pending.entry(stamp).or_default().tracks = Some((ts.to_vec(), turn));
+                newest[0] = Some(stamp);
+            }
+            Ok(())
+        })?;
+        self.detections.drain(|h, ds| {
+            let stamp = h.stream.stamp_ns;
+            if !h.stream.is_end_of_stream() {
+                pending.entry(stamp).or_default().detections = Some(ds.to_vec());
+                newest[1] = Some(stamp);
+            }
+            Ok(())
+        })?;
+        if self.cfg.grid_search {
+            self.maps.drain(|h, power| {
+                let stamp = h.stream.stamp_ns;
+                if !h.stream.is_end_of_stream() {
+                    pending.entry(stamp).or_default().map = Some((*h, power.to_vec()));
+                    newest[2] = Some(stamp);
+                }
+                Ok(())
+            })?;
+            self.keypoints.drain(|h, kps| {
+                let stamp = h.stream.stamp_ns;
+                if !h.stream.is_end_of_stream() {
+                    pending.entry(stamp).or_default().keypoints = Some(kps.to_vec());
+                    newest[3] = Some(stamp);
+                }
+                Ok(())
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Match the frames that are ready (all of them at the end of the streams).
+    fn match_ready(&mut self, all: bool) -> Result<()> {
+        let grid = self.cfg.grid_search;
+        let topics = if grid { 4 } else { 2 };
+        if self.fused.is_none() && !all {
+            // Held until the radar configuration (the mount) arrives.
+            return Ok(());
+        }
+        while let Some(entry) = self.pending.first_entry() {
+            let stamp = *entry.key();
+            // Every topic has delivered this frame or a later one.
+            let passed = self.newest[..topics]
+                .iter()
+                .all(|n| n.is_some_and(|n| n >= stamp));
+            if !(all || entry.get().complete(grid) || passed) {
+                break;
+            }
+            let frame = entry.remove();
+            if self.fused.is_none() || !self.poses.wants(stamp) {
+                continue;
+            }
+            if !frame.complete(grid) {
+                self.incomplete += 1;
+            }
+            let Some((tracks, turn)) = frame.tracks else {
+                continue;
+            };
+            let detections = frame.detections.unwrap_or_default();
+            let keypoints = frame.keypoints.unwrap_or_default();
+            let input = FusedFrame {
+                stamp_ns: stamp,
+                tracks: &tracks,
+                turn,
+                detections: &detections,
+                map: frame.map.as_ref().map(|(h, p)| (h, p.as_slice())),
+                keypoints: &keypoints,
+            };
+            let Some(fused) = self.fused.as_mut() else {
+                continue;
+            };
+            match fused.process(&input) {
+                Ok(step) => {
+                    let twist = fused.twist();
+                    self.poses
+                        .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?
+                }
+                Err(e) => {
+                    self.errors += 1;
+                    tracing::warn!("frame at {stamp} ns: {e}");
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Service for FusedMatching<'_> {
+    fn on_wake(&mut self) -> Result<()> {
+        if let Some(radar) = self.radar_config.poll()? {
+            let m = radar.mount;
+            self.fused = Some(FusedOdometry::new(
+                self.cfg.clone(),
+                Se2::new(m.x_m, m.y_m, m.yaw_rad),
+            )?);
+        }
+        self.take_inputs()?;
+        self.match_ready(false)
+    }
+
+    fn finish(&mut self, _why: Ending) -> Result<()> {
+        self.take_inputs()?;
+        self.match_ready(true)?;
+        if let Some(f) = &self.fused {
+            tracing::info!("{} errors, steps by source: {:?}", self.errors, f.counts());
+        }
+        self.poses.finish()
+    }
+}
+
+impl Counters for FusedMatching<'_> {
+    fn counters(&self, out: &mut Vec<(String, u64)>) {
+        self.poses.counters(out);
+        out.push(("matcher.errors".into(), self.errors));
+        out.push(("matcher.incomplete_frames".into(), self.incomplete));
+        if let Some(f) = &self.fused {
+            let c = f.counts();
+            out.push(("matcher.steps_icp_and_grid".into(), c.icp_and_grid));
+            out.push(("matcher.steps_icp".into(), c.icp));
+            out.push(("matcher.steps_grid".into(), c.grid));
+            out.push(("matcher.steps_doppler_turn".into(), c.prediction));
+            out.push(("matcher.steps_fallback".into(), c.fallback));
+            out.push(("matcher.registrations_refused".into(), c.refused));
+        }
     }
 }

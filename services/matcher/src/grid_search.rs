@@ -26,6 +26,7 @@
 //! reference it is tested against). The result is converted to the platform step through
 //! the mount.
 
+use crate::doppler::{doppler_velocity, fuse_doppler, DopplerConfig, RadarVelocity};
 use crate::keyframe::{KeyframeChain, KeyframeConfig, KeyframeMeasurement};
 use crate::odometry::{Odometry, OdometryConfig, OdometryOutput, StepEstimate, Twist};
 use egoradar_types::frames::wrap_angle;
@@ -1654,154 +1655,6 @@ pub fn grid_keyframe_default() -> KeyframeConfig {
     }
 }
 
-/// Ego-velocity from the Doppler of the keypoints (they come from the range-Doppler map, so
-/// each carries its radial velocity). For a static scatterer at azimuth θ the radar measures
-/// ṙ = −(v_x cos θ + v_y sin θ): a linear least-squares problem in the radar's velocity,
-/// solved robustly (Huber IRLS) so movers and multipath ghosts do not pull it.
-///
-/// Why: the ROI correlation constrains a lateral shift and a yaw poorly *separately* (turning
-/// about the scatterers' centroid a few metres ahead barely changes the picture), so its
-/// step errors in `dy` and `dyaw` are strongly anti-correlated and the yaw random walk is
-/// what the trajectory's yaw error is made of. Doppler measures the lateral velocity
-/// directly and independently of the map; fusing it with the grid step (a Kalman update of
-/// the 3-vector with the 2-vector translation, through the grid covariance's dy–dyaw
-/// correlation) removes most of that coupled error from the yaw too.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DopplerConfig {
-    pub enabled: bool,
-    /// Fewest keypoints with a finite Doppler for a velocity.
-    pub min_keypoints: usize,
-    /// Huber threshold, in robust (MAD) sigmas of the Doppler residuals.
-    pub huber_k: f64,
-    /// Floor on the per-keypoint radial-velocity sigma, m/s (Doppler bin quantisation and
-    /// the sub-bin interpolation's bias).
-    pub min_radial_sigma_mps: f64,
-    /// The Doppler translation must agree with the grid's within this many sigmas of their
-    /// combined covariance, else it is not fused (a bad Doppler frame must not spoil a step).
-    pub max_mahalanobis: f64,
-}
-
-impl Default for DopplerConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            min_keypoints: 8,
-            huber_k: 1.5,
-            min_radial_sigma_mps: 0.02,
-            max_mahalanobis: 5.0,
-        }
-    }
-}
-
-/// The radar's velocity in its own frame from the keypoints' radial velocities, and its
-/// covariance; `None` with too few keypoints or a degenerate azimuth spread.
-pub fn doppler_velocity(
-    keypoints: &[Detection],
-    cfg: &DopplerConfig,
-) -> Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)> {
-    use nalgebra::{Matrix2, Vector2};
-    let obs: Vec<([f64; 2], f64)> = keypoints
-        .iter()
-        .filter(|k| k.azimuth_rad.is_finite() && k.radial_velocity_mps.is_finite())
-        .map(|k| {
-            let th = k.azimuth_rad as f64;
-            ([-th.cos(), -th.sin()], k.radial_velocity_mps as f64)
-        })
-        .collect();
-    if obs.len() < cfg.min_keypoints.max(3) {
-        return None;
-    }
-    let mut w = vec![1.0f64; obs.len()];
-    let mut v = Vector2::zeros();
-    let mut ata = Matrix2::zeros();
-    let mut sigma = cfg.min_radial_sigma_mps;
-    for _ in 0..10 {
-        ata = Matrix2::zeros();
-        let mut atb = Vector2::zeros();
-        for ((a, b), wi) in obs.iter().zip(&w) {
-            let a = Vector2::new(a[0], a[1]);
-            ata += a * a.transpose() * *wi;
-            atb += a * (*b * *wi);
-        }
-        v = ata.try_inverse()? * atb;
-        let mut res: Vec<f64> = obs
-            .iter()
-            .map(|(a, b)| (b - a[0] * v[0] - a[1] * v[1]).abs())
-            .collect();
-        let mut sorted = res.clone();
-        sorted.sort_by(f64::total_cmp);
-        sigma = (1.4826 * sorted[sorted.len() / 2]).max(cfg.min_radial_sigma_mps);
-        let k = cfg.huber_k * sigma;
-        for (wi, r) in w.iter_mut().zip(res.iter_mut()) {
-            *wi = if *r <= k { 1.0 } else { k / *r };
-        }
-    }
-    let cov = ata.try_inverse()? * (sigma * sigma);
-    (v.iter().all(|x| x.is_finite()) && cov.iter().all(|x| x.is_finite())).then_some((v, cov))
-}
-
-/// `base_link` velocity of a radar velocity (radar frame) under yaw rate `omega`:
-/// v_b = R_m v_r − ω × m.
-fn base_velocity(
-    mount: &Se2,
-    v: &nalgebra::Vector2<f64>,
-    cov: &nalgebra::Matrix2<f64>,
-    omega: f64,
-) -> (nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>) {
-    let r = nalgebra::Rotation2::new(mount.yaw).into_inner();
-    let vb = r * v - nalgebra::Vector2::new(-omega * mount.y, omega * mount.x);
-    (vb, r * cov * r.transpose())
-}
-
-/// Fuse the Doppler translation of a step (velocities of the previous and the current frame,
-/// each in its own `base_link`) into a valid grid step: a Kalman update of (dx, dy, dyaw) by
-/// the measurement t = dt/2 (v_prev + R(dyaw) v_curr). Returns whether it was fused.
-fn fuse_doppler(
-    grid: &mut GridResult,
-    mount: &Se2,
-    prev_v: &(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>),
-    curr_v: &(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>),
-    dt: f64,
-    cfg: &DopplerConfig,
-) -> bool {
-    use nalgebra::{Matrix2, Matrix2x3, Vector2};
-    if !(dt > 0.0 && grid.is_valid()) {
-        return false;
-    }
-    let omega = grid.step.yaw / dt;
-    let (vp, cp) = base_velocity(mount, &prev_v.0, &prev_v.1, omega);
-    let (vc, cc) = base_velocity(mount, &curr_v.0, &curr_v.1, omega);
-    let r = nalgebra::Rotation2::new(grid.step.yaw).into_inner();
-    let z = (vp + r * vc) * (0.5 * dt);
-    let rz = (cp + r * cc * r.transpose()) * (0.25 * dt * dt);
-    let h = Matrix2x3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
-    let p = grid.covariance;
-    let s: Matrix2<f64> = h * p * h.transpose() + rz;
-    let Some(si) = s.try_inverse() else {
-        return false;
-    };
-    let innov = z - Vector2::new(grid.step.x, grid.step.y);
-    let d2 = (innov.transpose() * si * innov)[0];
-    if !(d2.is_finite() && d2 <= cfg.max_mahalanobis * cfg.max_mahalanobis) {
-        return false;
-    }
-    let k = p * h.transpose() * si;
-    let dxv = k * innov;
-    let np = (Matrix3::identity() - k * h) * p;
-    let np = (np + np.transpose()) * 0.5;
-    if !(dxv.iter().all(|x| x.is_finite()) && np.iter().all(|x| x.is_finite())) {
-        return false;
-    }
-    grid.step = Se2 {
-        x: grid.step.x + dxv[0],
-        y: grid.step.y + dxv[1],
-        yaw: wrap_angle(grid.step.yaw + dxv[2]),
-    };
-    grid.covariance = np;
-    true
-}
-
 impl Default for GridOdometryConfig {
     fn default() -> Self {
         Self {
@@ -1848,7 +1701,7 @@ pub struct GridOdometry {
     spare: Option<Scan>,
     prev_keypoints: Vec<Detection>,
     /// Doppler velocity of the previous frame (radar frame), when it had one.
-    prev_velocity: Option<(nalgebra::Vector2<f64>, nalgebra::Matrix2<f64>)>,
+    prev_velocity: Option<RadarVelocity>,
     doppler_fused: u64,
     keyframes: KeyframeChain<GridKeyframe>,
 }
@@ -1917,6 +1770,18 @@ impl GridOdometry {
         power: &[f32],
         keypoints: &[Detection],
     ) -> Result<Option<GridMatchOutput>, GridError> {
+        self.process_from(header, power, keypoints, None)
+    }
+
+    /// [`Self::process`], the search centred on `prior` (the platform step from the last
+    /// frame, e.g. a measured motion) instead of the constant-velocity prediction.
+    pub fn process_from(
+        &mut self,
+        header: &RangeAzimuthHeader,
+        power: &[f32],
+        keypoints: &[Detection],
+        prior: Option<Se2>,
+    ) -> Result<Option<GridMatchOutput>, GridError> {
         let stamp = header.stream.stamp_ns;
         if let Some(prev) = &self.prev {
             if stamp < prev.stamp_ns {
@@ -1950,16 +1815,26 @@ impl GridOdometry {
             return Ok(None);
         };
         let dt = (curr.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
-        let initial = if self.cfg.constant_velocity_prior {
-            self.odo.predict_step(dt)
-        } else {
-            Se2::IDENTITY
+        let initial = match prior {
+            Some(p) => p,
+            None if self.cfg.constant_velocity_prior => self.odo.predict_step(dt),
+            None => Se2::IDENTITY,
         };
         let mut grid = self
             .matcher
             .match_scans(&prev, &self.prev_keypoints, &curr, initial);
         if let (Some(pv), Some(cv)) = (&self.prev_velocity, &velocity) {
-            if fuse_doppler(&mut grid, &self.mount, pv, cv, dt, &self.cfg.doppler) {
+            if grid.is_valid()
+                && fuse_doppler(
+                    &mut grid.step,
+                    &mut grid.covariance,
+                    &self.mount,
+                    pv,
+                    cv,
+                    dt,
+                    &self.cfg.doppler,
+                )
+            {
                 self.doppler_fused += 1;
             }
         }

@@ -257,6 +257,18 @@ impl IcpOdometry {
         tracks: &[Track],
         turn: Option<MeasuredTurn>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
+        self.process_tracks_from(stamp_ns, tracks, turn, None)
+    }
+
+    /// [`Self::process_tracks`], ICP started from `prior` (the platform step from the last
+    /// frame, e.g. a measured motion) instead of the constant-velocity prediction.
+    pub fn process_tracks_from(
+        &mut self,
+        stamp_ns: u64,
+        tracks: &[Track],
+        turn: Option<MeasuredTurn>,
+        prior: Option<Se2>,
+    ) -> Result<Option<MatchOutput>, MatcherError> {
         let mut frame = std::mem::take(&mut self.scratch);
         frame.points.clear();
         frame.ids.clear();
@@ -279,7 +291,7 @@ impl IcpOdometry {
             }
         }
         frame.stamp_ns = stamp_ns;
-        self.process_frame(frame, turn)
+        self.process_frame(frame, turn, prior)
     }
 
     /// One frame of bare points (ids, if given, must be as many as the points).
@@ -298,13 +310,14 @@ impl IcpOdometry {
         if let Some(ids) = ids.filter(|ids| ids.len() == points.len()) {
             frame.ids.extend_from_slice(ids);
         }
-        self.process_frame(frame, None)
+        self.process_frame(frame, None, None)
     }
 
     fn process_frame(
         &mut self,
         frame: Frame,
         turn: Option<MeasuredTurn>,
+        prior: Option<Se2>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
         let Some(prev) = self.prev.take() else {
             self.prev = Some(frame);
@@ -321,10 +334,10 @@ impl IcpOdometry {
         }
         let dt = (frame.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
         // Static points move by the inverse of the platform step.
-        let predicted = if self.cfg.constant_velocity_prior {
-            self.odo.predict_step(dt)
-        } else {
-            Se2::IDENTITY
+        let predicted = match prior {
+            Some(p) => p,
+            None if self.cfg.constant_velocity_prior => self.odo.predict_step(dt),
+            None => Se2::IDENTITY,
         };
         let turn = turn
             .filter(|t| {

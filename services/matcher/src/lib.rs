@@ -8,14 +8,24 @@
 //! - [`icp_odometry`]: the per-frame driver the matcher process wires to its topics;
 //! - [`grid_search`]: seed 001's ROI-correlation grid search and its per-frame driver,
 //!   feeding the same [`odometry::Odometry`] integrator;
-//! - [`keyframe`]: the relative-pose filter both drivers use to match against a keyframe.
+//! - [`keyframe`]: the relative-pose filter both drivers use to match against a keyframe;
+//! - [`doppler`]: the ego-velocity from the detections' radial velocities (REVE), and its
+//!   fusion into a step;
+//! - [`fused`]: the default matcher: Doppler and the tracker's turn predict, ICP and the grid
+//!   search register from the prediction, what agrees is fused and integrated.
 
+pub mod doppler;
+pub mod fused;
 pub mod grid_search;
 pub mod icp;
 pub mod icp_odometry;
 pub mod keyframe;
 pub mod odometry;
 
+pub use doppler::{doppler_velocity, DopplerConfig, RadarVelocity};
+pub use fused::{
+    FusedConfig, FusedCounts, FusedError, FusedFrame, FusedOdometry, FusedOutput, StepSources,
+};
 pub use grid_search::{
     match_scans, GridMatchOutput, GridMatcher, GridOdometry, GridOdometryConfig, GridResult,
     GridSearchConfig, GridStatus, Scan, ScanGeometry,

@@ -1,0 +1,504 @@
+//! The fused odometry, the default matcher: what each measurement of a step is good at, in one
+//! recipe per frame.
+//!
+//! 1. **Predict**: the step the Doppler ego-velocity ([`crate::doppler`]) and the tracker's
+//!    turn measure by themselves, with their covariance; the constant-velocity prediction
+//!    for what they do not measure.
+//! 2. **Register**: ICP on the tracked static points (seed 000; precise) and the grid search
+//!    on the range-azimuth maps (seed 001; survives turns and few tracks), both started from
+//!    the prediction, so a fast turn does not throw either off.
+//! 3. **Fuse**: the registrations that agree with the prediction, combined by their
+//!    information; the Doppler translation into an ICP-only step (fills a corridor's
+//!    unconstrained axis); the turn into a grid-only step. With no registration left, the
+//!    prediction itself, when Doppler and the turn measured it.
+//! 4. **Integrate** the step into `odom`; a step nothing measured is the flagged
+//!    constant-velocity fallback.
+
+use crate::doppler::{
+    doppler_translation, doppler_velocity, fuse_doppler, DopplerConfig, RadarVelocity,
+};
+use crate::grid_search::{GridError, GridOdometry, GridOdometryConfig};
+use crate::icp_odometry::{IcpOdometry, MatcherConfig, MatcherError, MeasuredTurn};
+use crate::odometry::{positive_finite, Odometry, OdometryConfig, OdometryOutput, StepEstimate};
+use egoradar_types::frames::wrap_angle;
+use egoradar_types::msg::{
+    Detection, OdometryStep, RangeAzimuthHeader, Track, FLAG_INVALID, ODOMETRY_FUSED,
+};
+use egoradar_types::Se2;
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusedConfig {
+    /// ICP on the tracks (`[icp]`, `[keyframe]`, ... of the `icp` method).
+    pub icp: MatcherConfig,
+    /// Run the grid search on the maps too (without: ICP, Doppler and the turn).
+    pub grid_search: bool,
+    /// The grid search (`[grid]`, `[keyframe]`, ... of the `grid` method).
+    pub grid: GridOdometryConfig,
+    /// The Doppler ego-velocity, from the detections' radial velocities.
+    pub doppler: DopplerConfig,
+    pub odometry: OdometryConfig,
+    /// A registration whose step differs from the prediction by more than this many sigmas
+    /// (of both) is not taken.
+    pub max_prior_disagreement_sigma: f64,
+    /// ICP's yaw sigma grows by this fraction of the step's turn: the tracks are Kalman
+    /// states that lag a turn, so ICP on them measures turns short (×0.96 over the corners
+    /// of a 64 °/s loop), while the grid search on the raw maps does not.
+    pub icp_turn_sigma_fraction: f64,
+    /// The grid search's covariance is taken this many times larger: its step errors are
+    /// larger than the curvature of its score says (the fine grid's cell, speckle).
+    pub grid_covariance_scale: f64,
+    /// Take ICP's step alone when it agrees with the prediction (the grid search only where
+    /// ICP has none), instead of the information mean of both.
+    pub icp_first: bool,
+}
+
+impl Default for FusedConfig {
+    fn default() -> Self {
+        Self {
+            icp: MatcherConfig::default(),
+            grid_search: true,
+            grid: GridOdometryConfig::default(),
+            doppler: DopplerConfig::default(),
+            odometry: OdometryConfig::default(),
+            max_prior_disagreement_sigma: 5.0,
+            icp_turn_sigma_fraction: 0.05,
+            grid_covariance_scale: 1.0,
+            icp_first: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusedError {
+    #[error(transparent)]
+    Icp(#[from] MatcherError),
+    #[error(transparent)]
+    Grid(#[from] GridError),
+    #[error("fused configuration field `{0}`: {1}")]
+    Config(&'static str, String),
+    #[error("frame time went backwards: {now_ns} ns after {last_ns} ns")]
+    TimeWentBackwards { last_ns: u64, now_ns: u64 },
+}
+
+/// One frame's inputs. `map` is `None` when the frame has no range-azimuth map (or the grid
+/// search is off); `detections` give the Doppler velocity.
+#[derive(Debug, Clone, Copy)]
+pub struct FusedFrame<'a> {
+    pub stamp_ns: u64,
+    pub tracks: &'a [Track],
+    pub turn: Option<MeasuredTurn>,
+    pub detections: &'a [Detection],
+    pub map: Option<(&'a RangeAzimuthHeader, &'a [f32])>,
+    pub keypoints: &'a [Detection],
+}
+
+/// What measured a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StepSources {
+    pub icp: bool,
+    pub grid: bool,
+    /// Doppler and the turn alone (no registration agreed).
+    pub prediction: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedOutput {
+    pub odometry: OdometryOutput,
+    pub sources: StepSources,
+}
+
+/// Steps by what measured them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FusedCounts {
+    pub icp_and_grid: u64,
+    pub icp: u64,
+    pub grid: u64,
+    pub prediction: u64,
+    pub fallback: u64,
+    /// Registrations refused for disagreeing with the prediction.
+    pub refused: u64,
+}
+
+/// The variance of what the prediction did not measure (taken from constant velocity): so
+/// large that it never refuses a registration, which is the better guess of a corner's onset.
+const UNMEASURED_VARIANCE: f64 = 1e6;
+
+/// The step predicted from the Doppler velocity and the turn.
+#[derive(Debug, Clone, Copy)]
+struct Prediction {
+    step: Se2,
+    cov: Matrix3<f64>,
+    /// Both the translation (Doppler) and the yaw (turn) were measured.
+    measured: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    step: Se2,
+    cov: Matrix3<f64>,
+}
+
+pub struct FusedOdometry {
+    cfg: FusedConfig,
+    mount: Se2,
+    icp: IcpOdometry,
+    grid: Option<GridOdometry>,
+    odo: Odometry,
+    prev_stamp_ns: Option<u64>,
+    prev_velocity: Option<RadarVelocity>,
+    counts: FusedCounts,
+}
+
+impl FusedOdometry {
+    /// `mount`: the radar's pose in `base_link` (`RadarConfig::mount`).
+    pub fn new(cfg: FusedConfig, mount: Se2) -> Result<Self, FusedError> {
+        positive_finite(
+            "max_prior_disagreement_sigma",
+            cfg.max_prior_disagreement_sigma,
+        )
+        .and_then(|_| positive_finite("grid_covariance_scale", cfg.grid_covariance_scale))
+        .map_err(|(f, r)| FusedError::Config(f, r))?;
+        if !(cfg.icp_turn_sigma_fraction >= 0.0 && cfg.icp_turn_sigma_fraction.is_finite()) {
+            return Err(FusedError::Config(
+                "icp_turn_sigma_fraction",
+                format!(
+                    "must be finite and not negative, got {}",
+                    cfg.icp_turn_sigma_fraction
+                ),
+            ));
+        }
+        cfg.odometry
+            .validate()
+            .map_err(|(f, r)| FusedError::Config(f, r))?;
+        let icp = IcpOdometry::new(cfg.icp.clone())?;
+        let grid = cfg
+            .grid_search
+            .then(|| GridOdometry::new(cfg.grid.clone(), mount))
+            .transpose()?;
+        Ok(Self {
+            odo: Odometry::new(cfg.odometry.clone()),
+            cfg,
+            mount,
+            icp,
+            grid,
+            prev_stamp_ns: None,
+            prev_velocity: None,
+            counts: FusedCounts::default(),
+        })
+    }
+
+    pub fn odometry(&self) -> &Odometry {
+        &self.odo
+    }
+    pub fn twist(&self) -> Option<crate::Twist> {
+        self.odo.twist()
+    }
+    pub fn counts(&self) -> FusedCounts {
+        self.counts
+    }
+
+    /// One frame; `None` for the first.
+    pub fn process(&mut self, f: &FusedFrame) -> Result<Option<FusedOutput>, FusedError> {
+        if let Some(last_ns) = self.prev_stamp_ns.filter(|&p| f.stamp_ns < p) {
+            return Err(FusedError::TimeWentBackwards {
+                last_ns,
+                now_ns: f.stamp_ns,
+            });
+        }
+        let velocity = if self.cfg.doppler.enabled {
+            doppler_velocity(f.detections, &self.cfg.doppler)
+        } else {
+            None
+        };
+        let prev = self.prev_stamp_ns.replace(f.stamp_ns);
+        let prev_velocity = std::mem::replace(&mut self.prev_velocity, velocity);
+        let turn = f
+            .turn
+            .filter(|t| prev == Some(t.since_stamp_ns) && t.yaw_rad.is_finite());
+        let prediction = prev.map(|p| {
+            let dt = (f.stamp_ns - p) as f64 * 1e-9;
+            self.predict(dt, prev_velocity.as_ref(), velocity.as_ref(), turn)
+        });
+        // Register: both matchers see every frame (each keeps its last one), from the prediction.
+        let start = prediction.map(|p| p.step);
+        let icp = self
+            .icp
+            .process_tracks_from(f.stamp_ns, f.tracks, f.turn, start)?
+            .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
+            .map(|mut m| {
+                m.cov[(2, 2)] += (self.cfg.icp_turn_sigma_fraction * m.step.yaw).powi(2);
+                m
+            });
+        let grid = match (self.grid.as_mut(), f.map) {
+            (Some(g), Some((h, power))) => match g.process_from(h, power, f.keypoints, start) {
+                Ok(o) => o
+                    .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
+                    .map(|mut m| {
+                        m.cov *= self.cfg.grid_covariance_scale;
+                        m
+                    }),
+                Err(e) => {
+                    tracing::debug!("grid search skipped a frame: {e}");
+                    None
+                }
+            },
+            _ => None,
+        };
+        let (Some(from), Some(prediction)) = (prev, prediction) else {
+            return Ok(None);
+        };
+        let dt = (f.stamp_ns - from) as f64 * 1e-9;
+        let (estimate, sources) =
+            self.fuse(prediction, icp, grid, turn, prev_velocity, velocity, dt);
+        let odometry = self.odo.integrate(&StepEstimate {
+            from_stamp_ns: from,
+            to_stamp_ns: f.stamp_ns,
+            step: estimate.map_or(prediction.step, |m| m.step),
+            covariance: estimate.map_or(prediction.cov, |m| m.cov),
+            points_used: f.tracks.len() as u32,
+            residual: 0.0,
+            method: ODOMETRY_FUSED,
+            valid: estimate.is_some(),
+        });
+        Ok(Some(FusedOutput { odometry, sources }))
+    }
+
+    /// The step from the Doppler velocities of the two frames and the measured turn; what
+    /// they leave out from the constant-velocity prediction, with the fallback's sigmas.
+    fn predict(
+        &self,
+        dt: f64,
+        prev_v: Option<&RadarVelocity>,
+        curr_v: Option<&RadarVelocity>,
+        turn: Option<MeasuredTurn>,
+    ) -> Prediction {
+        let cv = self.odo.predict_step(dt);
+        let (yaw, yaw_var) = match turn {
+            Some(t) => (
+                t.yaw_rad,
+                self.cfg.icp.tracker_turn.sigma_deg.to_radians().powi(2),
+            ),
+            None => (cv.yaw, UNMEASURED_VARIANCE),
+        };
+        let mut cov = Matrix3::from_diagonal(&Vector3::new(
+            UNMEASURED_VARIANCE,
+            UNMEASURED_VARIANCE,
+            yaw_var,
+        ));
+        let mut step = Se2::new(cv.x, cv.y, yaw);
+        let doppler = match (prev_v, curr_v) {
+            (Some(p), Some(c)) if dt > 0.0 => {
+                let (t, tc) = doppler_translation(&self.mount, p, c, yaw, dt);
+                step.x = t[0];
+                step.y = t[1];
+                cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&tc);
+                true
+            }
+            _ => false,
+        };
+        Prediction {
+            step,
+            cov,
+            measured: doppler && turn.is_some(),
+        }
+    }
+
+    /// Combine what measured the step (see the module's recipe). `None`: nothing did.
+    #[allow(clippy::too_many_arguments)]
+    fn fuse(
+        &mut self,
+        prediction: Prediction,
+        icp: Option<Measured>,
+        grid: Option<Measured>,
+        turn: Option<MeasuredTurn>,
+        prev_v: Option<RadarVelocity>,
+        curr_v: Option<RadarVelocity>,
+        dt: f64,
+    ) -> (Option<Measured>, StepSources) {
+        let gate = self.cfg.max_prior_disagreement_sigma;
+        let mut agree = |m: Option<Measured>| -> Option<(Measured, f64)> {
+            let m = m?;
+            let d2 = mahalanobis2(&m.step, &m.cov, &prediction.step, &prediction.cov)?;
+            if d2 <= gate * gate {
+                Some((m, d2))
+            } else {
+                self.counts.refused += 1;
+                None
+            }
+        };
+        let (icp, grid) = (agree(icp), agree(grid));
+        let mut sources = StepSources {
+            icp: icp.is_some(),
+            grid: grid.is_some(),
+            prediction: false,
+        };
+        let mut fused = match (icp, grid) {
+            (Some((a, _)), Some(_)) if self.cfg.icp_first => {
+                sources.grid = false;
+                Some(a)
+            }
+            (Some((a, da)), Some((b, db))) => match information_mean(&a, &b, gate) {
+                Some(m) => Some(m),
+                // The two disagree with each other: the one nearer the prediction.
+                None if da <= db => {
+                    sources.grid = false;
+                    Some(a)
+                }
+                None => {
+                    sources.icp = false;
+                    Some(b)
+                }
+            },
+            (Some((a, _)), None) => Some(a),
+            (None, Some((b, _))) => Some(b),
+            (None, None) => None,
+        };
+        if let Some(m) = fused.as_mut() {
+            // What the registration did not already take in: Doppler into ICP's step (the
+            // grid search fuses it itself), the turn into the grid's (ICP fuses it itself).
+            if sources.icp && !sources.grid {
+                if let (Some(p), Some(c)) = (prev_v.as_ref(), curr_v.as_ref()) {
+                    // The translation only: through ICP's dy–dyaw correlation Doppler moved
+                    // the yaw of a loop's corners (ATE_yaw 0.70° → 2.18°).
+                    for (r, k) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
+                        m.cov[(r, k)] = 0.0;
+                    }
+                    fuse_doppler(
+                        &mut m.step,
+                        &mut m.cov,
+                        &self.mount,
+                        p,
+                        c,
+                        dt,
+                        &self.cfg.doppler,
+                    );
+                }
+            }
+            if sources.grid && !sources.icp {
+                if let Some(t) = turn {
+                    if let Some((s, c)) = self.cfg.icp.tracker_turn.fuse(m.step, &m.cov, t.yaw_rad)
+                    {
+                        (m.step, m.cov) = (s, c);
+                    }
+                }
+            }
+        } else if prediction.measured {
+            sources.prediction = true;
+            fused = Some(Measured {
+                step: prediction.step,
+                cov: prediction.cov,
+            });
+        }
+        let c = &mut self.counts;
+        match (sources.icp, sources.grid, sources.prediction) {
+            (true, true, _) => c.icp_and_grid += 1,
+            (true, false, _) => c.icp += 1,
+            (false, true, _) => c.grid += 1,
+            (false, false, true) => c.prediction += 1,
+            _ => c.fallback += 1,
+        }
+        (fused, sources)
+    }
+}
+
+/// A matcher's valid step from the frame stamped `from` (a step over a longer interval, after
+/// a frame that matcher missed, does not measure this one).
+fn measured(step: &OdometryStep, flags: u32, from: Option<u64>) -> Option<Measured> {
+    if flags & FLAG_INVALID != 0 || Some(step.from_stamp_ns) != from {
+        return None;
+    }
+    let cov = Matrix3::from_row_slice(&step.covariance);
+    Some(Measured {
+        step: Se2::new(step.dx_m, step.dy_m, step.dyaw_rad),
+        cov,
+    })
+}
+
+fn difference(a: &Se2, b: &Se2) -> Vector3<f64> {
+    Vector3::new(a.x - b.x, a.y - b.y, wrap_angle(a.yaw - b.yaw))
+}
+
+/// Squared Mahalanobis distance of two steps under the sum of their covariances.
+fn mahalanobis2(a: &Se2, ca: &Matrix3<f64>, b: &Se2, cb: &Matrix3<f64>) -> Option<f64> {
+    let d = difference(a, b);
+    let s = (ca + cb).try_inverse()?;
+    let d2 = (d.transpose() * s * d)[0];
+    d2.is_finite().then_some(d2)
+}
+
+/// The information-weighted mean of two measurements of one step, `None` when they disagree
+/// beyond `gate` sigmas.
+fn information_mean(a: &Measured, b: &Measured, gate: f64) -> Option<Measured> {
+    if mahalanobis2(&a.step, &a.cov, &b.step, &b.cov)? > gate * gate {
+        return None;
+    }
+    let ia = a.cov.try_inverse()?;
+    let ib = b.cov.try_inverse()?;
+    let cov = (ia + ib).try_inverse()?;
+    // Around `a`, so the yaw difference is wrapped once.
+    let d = cov * ib * difference(&b.step, &a.step);
+    let cov = (cov + cov.transpose()) * 0.5;
+    (d.iter().all(|x| x.is_finite()) && cov.iter().all(|x| x.is_finite())).then(|| Measured {
+        step: Se2::new(
+            a.step.x + d[0],
+            a.step.y + d[1],
+            wrap_angle(a.step.yaw + d[2]),
+        ),
+        cov,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(x: f64, y: f64, yaw: f64, var: [f64; 3]) -> Measured {
+        Measured {
+            step: Se2::new(x, y, yaw),
+            cov: Matrix3::from_diagonal(&Vector3::from(var)),
+        }
+    }
+
+    #[test]
+    fn two_equal_measurements_halve_the_variance_and_meet_halfway() {
+        let a = m(0.10, 0.0, 0.01, [1e-4, 1e-4, 1e-4]);
+        let b = m(0.12, 0.0, 0.03, [1e-4, 1e-4, 1e-4]);
+        let f = information_mean(&a, &b, 5.0).unwrap();
+        assert!((f.step.x - 0.11).abs() < 1e-12 && (f.step.yaw - 0.02).abs() < 1e-12);
+        assert!((f.cov[(0, 0)] - 0.5e-4).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_precise_measurement_dominates_each_axis_it_measures() {
+        // ICP-like: precise along x, a corridor leaves y loose; Doppler-like the other way.
+        let a = m(0.10, 0.50, 0.0, [1e-6, 1.0, 1e-6]);
+        let b = m(0.20, 0.01, 0.0, [1.0, 1e-6, 1e-6]);
+        let f = information_mean(&a, &b, 5.0).unwrap();
+        assert!(
+            (f.step.x - 0.10).abs() < 1e-4 && (f.step.y - 0.01).abs() < 1e-4,
+            "{f:?}"
+        );
+    }
+
+    #[test]
+    fn measurements_that_disagree_are_not_averaged() {
+        let a = m(0.10, 0.0, 0.0, [1e-6, 1e-6, 1e-6]);
+        let b = m(0.10, 0.0, 0.2, [1e-6, 1e-6, 1e-6]);
+        assert!(information_mean(&a, &b, 5.0).is_none());
+    }
+
+    #[test]
+    fn yaw_is_averaged_across_the_wrap() {
+        let a = m(0.0, 0.0, std::f64::consts::PI - 0.01, [1e-4, 1e-4, 1e-4]);
+        let b = m(0.0, 0.0, -std::f64::consts::PI + 0.01, [1e-4, 1e-4, 1e-4]);
+        let f = information_mean(&a, &b, 5.0).unwrap();
+        assert!(
+            (f.step.yaw.abs() - std::f64::consts::PI).abs() < 1e-9,
+            "{}",
+            f.step.yaw
+        );
+    }
+}
