@@ -29,6 +29,7 @@ pub mod scenes;
 pub mod signal;
 pub mod source;
 pub mod ti_cfg;
+pub mod ti_uart;
 pub mod trajectory;
 
 #[cfg(test)]

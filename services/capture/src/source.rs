@@ -99,7 +99,11 @@ fn sample_format_of(radar: &RadarConfig) -> u32 {
 }
 
 /// Ground truth given as a TUM file, one pose per frame in order.
-fn pose_of_frame(poses: Option<&[TumPose]>, index: u64, stamp_ns: u64) -> Option<GroundTruthPose> {
+pub fn pose_of_frame(
+    poses: Option<&[TumPose]>,
+    index: u64,
+    stamp_ns: u64,
+) -> Option<GroundTruthPose> {
     let p = poses?.get(usize::try_from(index).ok()?)?;
     Some(GroundTruthPose {
         stamp_ns,
