@@ -3,6 +3,7 @@
 
 mod eval_cmd;
 mod export_cmd;
+mod export_ti_cmd;
 mod launch_cmd;
 mod plot_cmd;
 mod posegraph_cmd;
@@ -92,6 +93,9 @@ enum Command {
     /// Write a simulated run of a launch file as a TI DCA1000 capture (adc_data.bin, the
     /// mmWave SDK .cfg, radar.toml, groundtruth.tum) for launch/dca1000-file.toml.
     ExportDca1000(export_cmd::ExportArgs),
+    /// Write a simulated run of a launch file as the TI mmWave SDK demo's UART point-cloud
+    /// stream (stream.bin, radar.toml, groundtruth.tum) for launch/ti-demo-uart.toml.
+    ExportTiUart(export_ti_cmd::ExportTiArgs),
     /// SE(2) pose graphs in g2o format.
     Posegraph {
         #[command(subcommand)]
@@ -202,6 +206,7 @@ fn run(cli: Cli) -> Result<()> {
         } => eval_cmd::eval(&gt, &est, json, plots.as_deref(), t_max_diff),
         Command::Plot(args) => plot_cmd::plot(&args),
         Command::ExportDca1000(args) => export_cmd::export(&args),
+        Command::ExportTiUart(args) => export_ti_cmd::export(&args),
         Command::Posegraph {
             command:
                 PosegraphCommand::Optimize {

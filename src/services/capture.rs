@@ -4,6 +4,8 @@
 //! UDP and simulator sources share one publish loop ([`publish_frames`]), which checkpoints
 //! the next frame so that a restarted capture resumes where it stopped.
 
+mod ti_uart;
+
 use super::replay::{replay, ReplayOptions};
 use super::take_string;
 use anyhow::{bail, Context, Result};
@@ -46,6 +48,9 @@ pub enum Settings {
     Dca1000(Dca1000Settings),
     /// The DCA1000's live raw UDP data stream, shaped by the `.cfg` the radar runs.
     Dca1000Udp(Box<Dca1000UdpSettings>),
+    /// The TI out-of-box demo's UART point cloud (serial device or recorded stream), published
+    /// as detections.
+    TiUart(Box<ti_uart::TiUartSettings>),
 }
 
 pub struct Dca1000Settings {
@@ -404,8 +409,10 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
         "mcap" => parse_replay(section).map(Settings::Mcap),
         "dca1000" => parse_dca1000(section).map(Settings::Dca1000),
         "dca1000_udp" => parse_dca1000_udp(section).map(|s| Settings::Dca1000Udp(Box::new(s))),
+        "ti_uart" => ti_uart::parse_ti_uart(section).map(|s| Settings::TiUart(Box::new(s))),
         other => bail!(
-            "capture.source `{other}`: expected `simulator`, `mcap`, `dca1000` or `dca1000_udp`"
+            "capture.source `{other}`: expected `simulator`, `mcap`, `dca1000`, `dca1000_udp` \
+             or `ti_uart`"
         ),
     }
 }
@@ -486,6 +493,7 @@ pub fn run(settings: Settings) -> Result<()> {
         Settings::Simulator(s) => run_simulator(*s),
         Settings::Dca1000(s) => run_dca1000(s),
         Settings::Dca1000Udp(s) => run_dca1000_udp(*s),
+        Settings::TiUart(s) => ti_uart::run_ti_uart(*s),
         Settings::Mcap(mut opts) => {
             let ctx = ProcessContext::from_env("capture")?;
             let node = ctx.domain.node(&ctx.process)?;
