@@ -368,3 +368,87 @@ fn bad_ti_uart_settings_are_refused_before_anything_starts() {
         );
     }
 }
+
+#[test]
+fn a_capture_killed_mid_stream_resumes_at_the_frame_after_its_checkpoint() {
+    use nix::sys::signal::{kill, Signal};
+    use nix::unistd::Pid;
+    let ex = export();
+    let run_dir = ex.dir.join("run-killed");
+    let mut c = launch(launch_file("ti-demo-uart.toml"), &run_dir);
+    c.args([
+        "--set",
+        &format!("capture.file={}", ex.dir.join("stream.bin").display()),
+        "--set",
+        "capture.pacing=live",
+    ]);
+    for s in file_args(&ex.dir) {
+        c.args(["--set", &s]);
+    }
+    let mut child = c
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Real time: frame 30 is three seconds in.
+    let start = Instant::now();
+    let checkpoint = run_dir.join("state").join("capture.json");
+    loop {
+        let next = std::fs::read_to_string(&checkpoint)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["next_frame"].as_u64())
+            .unwrap_or(0);
+        if next >= 30 {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{}",
+            logs(&run_dir)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pids = common::service_pids(&run_dir, "capture");
+    assert_eq!(pids.len(), 1, "{pids:?}");
+    kill(Pid::from_raw(pids[0] as i32), Signal::SIGKILL).unwrap();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "{}",
+            logs(&run_dir)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "{}", logs(&run_dir));
+    let summary = json(&run_dir.join("run_summary.json"));
+    let capture = summary["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "capture")
+        .unwrap();
+    assert_eq!(capture["restarts"], 1, "{capture}");
+    let s = json(&run_dir.join("capture_ti_uart.json"));
+    assert_eq!(s["capture.resumed"], 1, "{s}");
+    // The restarted capture published the rest of the stream, from the frame after the one
+    // checkpointed: the ground truth of every frame is there, once (a frame published but not
+    // yet checkpointed when the kill came would be there twice).
+    let gt = std::fs::read_to_string(run_dir.join("groundtruth.tum")).unwrap();
+    let stamps: Vec<&str> = gt
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split(' ').next().unwrap())
+        .collect();
+    let mut unique = stamps.clone();
+    unique.dedup();
+    assert_eq!(unique.len(), FRAMES, "{gt}");
+    assert!(stamps.len() <= FRAMES + 1, "{gt}");
+    let m = json(&run_dir.join("metrics.json"));
+    eprintln!("killed and resumed: {m}");
+    assert!(m["est_poses"].as_u64().unwrap() >= FRAMES as u64 - 2, "{m}");
+    assert!(m["ate_mean_m"].as_f64().unwrap() < 0.05, "{m}");
+}
