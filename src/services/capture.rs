@@ -1,5 +1,6 @@
 //! capture: renders (simulator), reads (DCA1000 `.bin`, MCAP replay) or receives (the
-//! DCA1000's raw UDP stream) raw ADC cubes and publishes them in place in shared memory,
+//! DCA1000's raw UDP stream) raw ADC cubes and publishes them in place in shared memory (or,
+//! `source = "ti_uart"`, the TI demo's on-chip point cloud as detections: [`ti_uart`]),
 //! with the radar configuration (latched) and the ground truth when there is one. The file,
 //! UDP and simulator sources share one publish loop ([`publish_frames`]), which checkpoints
 //! the next frame so that a restarted capture resumes where it stopped.
