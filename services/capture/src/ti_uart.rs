@@ -414,6 +414,16 @@ impl Decoder {
         // The TLV chain, as far as its headers have arrived.
         let mut at = HEADER_BYTES;
         for index in 0..h.num_tlvs {
+            if at + TLV_HEADER_BYTES > total {
+                // Even this TLV's header runs past the packet.
+                return self.reject(DecodeError::TlvOverrun {
+                    frame,
+                    index,
+                    tlv_type: 0,
+                    length: 0,
+                    total: h.total_packet_len,
+                });
+            }
             if b.len() < at + TLV_HEADER_BYTES {
                 return Poll::NeedMore;
             }

@@ -512,6 +512,36 @@ fn endless_junk_is_held_in_bounded_memory() {
     ));
 }
 
+#[test]
+fn a_full_buffer_always_resolves() {
+    // A packet exactly as long as the buffer whose second TLV header would start 4 bytes
+    // before its end: refused, not waited for.
+    let max = 1024;
+    let mut d = Decoder::new(DecoderConfig {
+        max_packet_bytes: max,
+        max_padding_bytes: max,
+    });
+    let mut p = packet(1, 0, &[Tlv(TLV_RANGE_PROFILE, vec![0; max - 40 - 8 - 4])]);
+    set_u32(&mut p, 32, 2);
+    assert_eq!(p.len(), max);
+    assert_eq!(d.push(&p), max);
+    let mut f = TiFrame::default();
+    assert!(matches!(
+        d.poll(&mut f),
+        Poll::Rejected(DecodeError::TlvOverrun { index: 1, .. })
+    ));
+    // And a valid packet filling the buffer exactly decodes.
+    let mut d = Decoder::new(DecoderConfig {
+        max_packet_bytes: max,
+        ..DecoderConfig::default()
+    });
+    let p = packet(2, 0, &[Tlv(TLV_RANGE_PROFILE, vec![0; max - 48])]);
+    assert_eq!(d.push(&p), max);
+    assert_eq!(d.poll(&mut f), Poll::Frame);
+    assert_eq!(d.push(&p), max);
+    assert_eq!(d.poll(&mut f), Poll::Frame);
+}
+
 fn test_bins() -> Bins {
     Bins {
         range_bin_m: 0.05,
