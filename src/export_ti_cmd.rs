@@ -137,7 +137,7 @@ pub fn export(args: &ExportTiArgs) -> Result<()> {
     let path = |f: &str| args.out.join(f);
     std::fs::write(path(RADAR_FILE), sim.radar().to_toml())
         .with_context(|| format!("writing {}", path(RADAR_FILE).display()))?;
-    let mut gt = String::from("# timestamp tx ty tz qx qy qz qw (base_link in odom)\n");
+    let mut gt = egoradar_types::frames::tum_header("odom");
     for p in sim.ground_truth_tum() {
         gt += &exact_tum_line(&p);
     }

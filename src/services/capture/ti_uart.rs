@@ -273,7 +273,7 @@ pub fn run_ti_uart(settings: TiUartSettings) -> Result<()> {
                     if gt_file.is_none() {
                         let path = ctx.run_dir.join("groundtruth.tum");
                         gt_file = Some(
-                            TumFile::open(&path, resumed)
+                            TumFile::open(&path, "odom", resumed)
                                 .with_context(|| format!("opening {}", path.display()))?,
                         );
                     }
