@@ -5,8 +5,8 @@
 //! run, its ground truth. A restarted capture of a file resumes at the frame after the last
 //! one it published; a serial stream goes on with what the board sends.
 
+use super::CfgKeys;
 use super::{live_pacing, load_radar, publish_config, read_ground_truth, seconds};
-use super::{CaptureCheckpoint, CfgKeys};
 use anyhow::{bail, Context, Result};
 use egoradar_capture::source::pose_of_frame;
 use egoradar_capture::ti_cfg::load_cfg;
@@ -177,6 +177,15 @@ pub fn parse_ti_uart(mut section: toml::Table) -> Result<TiUartSettings> {
     })
 }
 
+/// Where a restarted capture goes on: the frame after the last one it published (the other
+/// sources' checkpoint), and that frame's number, with which a live stream goes on forward.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct TiCheckpoint {
+    next_frame: u64,
+    #[serde(default)]
+    frame_number: Option<u32>,
+}
+
 pub fn run_ti_uart(settings: TiUartSettings) -> Result<()> {
     let ctx = ProcessContext::from_env("capture")?;
     let radar = settings.radar;
@@ -201,10 +210,10 @@ pub fn run_ti_uart(settings: TiUartSettings) -> Result<()> {
     };
     let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
     let mut resumed = false;
-    match checkpoint.load::<CaptureCheckpoint>() {
+    match checkpoint.load::<TiCheckpoint>() {
         Ok(Some(cp)) => {
             resumed = true;
-            if source.resume_at(cp.next_frame) {
+            if source.resume_at(cp.next_frame, cp.frame_number) {
                 tracing::warn!("resuming after a restart at frame {}", cp.next_frame);
             } else {
                 tracing::warn!(
@@ -287,8 +296,9 @@ pub fn run_ti_uart(settings: TiUartSettings) -> Result<()> {
                         })?;
                     }
                 }
-                checkpoint.save(&CaptureCheckpoint {
+                checkpoint.save(&TiCheckpoint {
                     next_frame: meta.index + 1,
+                    frame_number: source.last_frame_number(),
                 })?;
             }
             TiNext::NotYet => {}

@@ -5,8 +5,10 @@
 //! lost on the wire leaves a gap in the indices (counted, and flagged on the frame after it)
 //! and the ground truth of a recorded run stays matched to its frames. A frame number that
 //! goes back (the board was reset) starts a new epoch after the last index: stamps never run
-//! backwards. The stamp of index `k` is `k / frame_rate_hz` of the radar configuration (the
-//! `.cfg`'s `frameCfg` period), the simulator's formula.
+//! backwards, and neither do they after a restart of the capture on a live stream, which goes
+//! on after the checkpointed index ([`TiUartSource::resume_at`]). The stamp of index `k` is
+//! `k / frame_rate_hz` of the radar configuration (the `.cfg`'s `frameCfg` period), the
+//! simulator's formula.
 //!
 //! The serial device is drained by a thread into a fixed pool of chunks, so the pipeline
 //! being busy for a moment never overflows the driver's buffer; when the pool runs dry the
@@ -213,6 +215,14 @@ struct FrameClock {
 }
 
 impl FrameClock {
+    /// Go on after index `last`, whose frame number was `frame_number` (unknown: any frame
+    /// that comes next is taken as a board restart, index `last + 1`).
+    fn resume(&mut self, last: u64, frame_number: Option<u32>) {
+        let n = frame_number.unwrap_or(u32::MAX);
+        self.epoch = Some((n, last));
+        self.last = Some((n, last));
+    }
+
     /// The index of `frame_number`, and whether frames are missing before it.
     fn index(&mut self, frame_number: u32) -> (u64, bool) {
         let (index, gap) = match (self.epoch, self.last) {
@@ -317,16 +327,28 @@ impl TiUartSource {
         matches!(self.input, Input::Serial(_))
     }
 
-    /// After a restart: go on at frame index `next` (a file); a live stream goes on with what
-    /// the board sends now. Returns whether the source can go back.
-    pub fn resume_at(&mut self, next: u64) -> bool {
+    /// After a restart: go on at frame index `next` (a file: its frames before `next` are
+    /// read and skipped). A live stream cannot go back: it goes on with what the board sends
+    /// now, indexed after `next − 1`, the last index published, whose frame number was
+    /// `frame_number` (if the checkpoint has it), so that stamps go on forward and the frames
+    /// lost meanwhile are counted and flagged. Returns whether the source went back.
+    pub fn resume_at(&mut self, next: u64, frame_number: Option<u32>) -> bool {
         match self.input {
             Input::File { .. } => {
                 self.skip_below = next;
                 true
             }
-            Input::Serial(_) => false,
+            Input::Serial(_) => {
+                self.clock.resume(next.saturating_sub(1), frame_number);
+                self.last_index = Some(next.saturating_sub(1));
+                false
+            }
         }
+    }
+
+    /// The frame number of the last frame returned.
+    pub fn last_frame_number(&self) -> Option<u32> {
+        self.clock.last.map(|(n, _)| n)
     }
 
     /// The frame of the last [`TiNext::Frame`].
@@ -616,7 +638,7 @@ mod tests {
     fn a_resumed_file_goes_on_at_the_frame_after_the_checkpoint() {
         let bytes: Vec<u8> = (1..=6).flat_map(|n| frame(n, 3)).collect();
         let (_d, mut s) = file_source(&bytes);
-        assert!(s.resume_at(4));
+        assert!(s.resume_at(4, Some(5)));
         let got = all(&mut s);
         assert_eq!(got.iter().map(|m| m.index).collect::<Vec<_>>(), [4, 5]);
         assert_eq!(got[0].flags, 0);
@@ -624,6 +646,26 @@ mod tests {
         let (_d, s) = file_source(&bytes);
         let mut s = s.with_max_frames(Some(2));
         assert_eq!(all(&mut s).len(), 2);
+    }
+
+    #[test]
+    fn a_resumed_live_stream_goes_on_forward_from_its_checkpoint() {
+        // Published up to index 41 (frame number 142); the board went on meanwhile.
+        let mut c = FrameClock::default();
+        c.resume(41, Some(142));
+        assert_eq!(c.index(150), (49, true));
+        assert_eq!(c.missing, 7);
+        assert_eq!(c.index(151), (50, false));
+        // The board was reset meanwhile: its frame numbers start again, the index goes on.
+        let mut c = FrameClock::default();
+        c.resume(41, Some(142));
+        assert_eq!(c.index(3), (42, true));
+        assert_eq!((c.restarts, c.index(4)), (1, (43, false)));
+        // A checkpoint without the frame number: whatever comes is next.
+        let mut c = FrameClock::default();
+        c.resume(41, None);
+        assert_eq!(c.index(7), (42, true));
+        assert_eq!(c.index(8), (43, false));
     }
 
     #[test]
