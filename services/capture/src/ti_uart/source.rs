@@ -19,7 +19,7 @@ use crate::source::SourceError;
 use egoradar_types::msg::{FLAG_GAP, FLAG_NON_FINITE};
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -47,6 +47,8 @@ struct SerialShared {
     bytes: AtomicU64,
     dropped_bytes: AtomicU64,
     read_errors: AtomicU64,
+    /// Chunks sent and not yet taken by the decoder side.
+    queued: AtomicUsize,
 }
 
 struct SerialInput {
@@ -84,6 +86,12 @@ fn open_serial(cfg: &SerialConfig) -> Result<serialport::TTYPort, SourceError> {
         })
 }
 
+/// Send a chunk to the decoder side, counted as queued.
+fn send(chunks: &SyncSender<Vec<u8>>, shared: &SerialShared, c: Vec<u8>) -> bool {
+    shared.queued.fetch_add(1, Relaxed);
+    chunks.send(c).is_ok()
+}
+
 fn read_loop(
     mut port: serialport::TTYPort,
     chunks: SyncSender<Vec<u8>>,
@@ -91,29 +99,42 @@ fn read_loop(
     shared: &SerialShared,
 ) -> Result<(), SourceError> {
     let mut spill = vec![0u8; CHUNK_BYTES];
+    // The chunk being filled and the bytes in it.
+    let mut current: Option<(Vec<u8>, usize)> = None;
     while !shared.stop.load(Relaxed) {
-        // A free chunk, or the spill buffer whose bytes are dropped.
-        let mut chunk = match pool.try_recv() {
-            Ok(c) => Some(c),
-            Err(TryRecvError::Empty) => None,
-            Err(TryRecvError::Disconnected) => return Ok(()),
-        };
-        let buf = match chunk.as_mut() {
-            Some(c) => {
-                c.resize(CHUNK_BYTES, 0);
-                &mut c[..]
-            }
+        if current.is_none() {
+            // A free chunk, or none: then the spill buffer, whose bytes are dropped.
+            current = match pool.try_recv() {
+                Ok(mut c) => {
+                    c.resize(CHUNK_BYTES, 0);
+                    Some((c, 0))
+                }
+                Err(TryRecvError::Empty) => None,
+                Err(TryRecvError::Disconnected) => return Ok(()),
+            };
+        }
+        let buf = match current.as_mut() {
+            Some((c, len)) => &mut c[*len..],
             None => &mut spill[..],
         };
         match port.read(buf) {
             Ok(0) => {}
             Ok(n) => {
                 shared.bytes.fetch_add(n as u64, Relaxed);
-                match chunk {
-                    Some(mut c) => {
-                        c.truncate(n);
-                        if chunks.send(c).is_err() {
-                            return Ok(());
+                match current.take() {
+                    Some((mut c, len)) => {
+                        let len = len + n;
+                        // While the decoder side keeps up, every read goes at once (no
+                        // latency); while it is behind, reads fill the chunk, so the pool
+                        // holds `queue_chunks` × 4 KiB however small the reads are.
+                        let behind = shared.queued.load(Relaxed) > 0;
+                        if behind && CHUNK_BYTES - len >= 512 {
+                            current = Some((c, len));
+                        } else {
+                            c.truncate(len);
+                            if !send(&chunks, shared, c) {
+                                return Ok(());
+                            }
                         }
                     }
                     None => {
@@ -126,8 +147,18 @@ fn read_loop(
                     }
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e)
+                if e.kind() == std::io::ErrorKind::TimedOut
+                    || e.kind() == std::io::ErrorKind::Interrupted =>
+            {
+                // A pause in the stream: what was read goes now.
+                if let Some((mut c, len)) = current.take_if(|(_, len)| *len > 0) {
+                    c.truncate(len);
+                    if !send(&chunks, shared, c) {
+                        return Ok(());
+                    }
+                }
+            }
             Err(e) => {
                 shared.read_errors.fetch_add(1, Relaxed);
                 return Err(SourceError::Stream(format!(
@@ -408,6 +439,7 @@ impl TiUartSource {
                 }
                 match s.chunks.recv_timeout(Duration::from_millis(100)) {
                     Ok(c) => {
+                        s.shared.queued.fetch_sub(1, Relaxed);
                         s.last_byte = Some(Instant::now());
                         let n = c.len().min(self.chunk.len());
                         self.chunk[..n].copy_from_slice(&c[..n]);
@@ -666,6 +698,44 @@ mod tests {
         c.resume(41, None);
         assert_eq!(c.index(7), (42, true));
         assert_eq!(c.index(8), (43, false));
+    }
+
+    #[test]
+    fn small_reads_fill_the_chunks_while_the_decoder_is_behind() {
+        use std::io::Write;
+        let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+        let name = serialport::SerialPort::name(&slave).unwrap();
+        drop(slave);
+        // Two chunks only; 5 frames of 672 bytes in writes of 100 bytes while nobody decodes.
+        let mut s = TiUartSource::open_serial(
+            SerialConfig {
+                device: name.into(),
+                baud: 921_600,
+                idle_timeout: Duration::from_millis(400),
+                start_timeout: Some(Duration::from_secs(10)),
+                queue_chunks: 2,
+            },
+            DecoderConfig::default(),
+            10.0,
+        )
+        .unwrap();
+        let bytes: Vec<u8> = (1..=5).flat_map(|n| frame(n, 30)).collect();
+        assert_eq!(bytes.len(), 5 * 672);
+        for piece in bytes.chunks(100) {
+            master.write_all(piece).unwrap();
+            master.flush().unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let got = all(&mut s);
+        let mut c = Vec::new();
+        s.counters(&mut c);
+        let get = |k: &str| c.iter().find(|(n, _)| *n == k).unwrap().1;
+        assert_eq!(get("ti_uart.serial_dropped_bytes"), 0);
+        assert_eq!(got.len(), 5);
+        assert_eq!(get("ti_uart.serial_bytes"), bytes.len() as u64);
+        s.close().unwrap();
+        drop(master);
     }
 
     #[test]
