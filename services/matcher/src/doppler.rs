@@ -132,7 +132,7 @@ pub fn fuse_doppler(
     dt: f64,
     cfg: &DopplerConfig,
 ) -> bool {
-    if !(dt > 0.0) {
+    if dt.is_nan() || dt <= 0.0 {
         return false;
     }
     let (z, rz) = doppler_translation(mount, prev_v, curr_v, step.yaw, dt);

@@ -53,6 +53,14 @@ pub struct FusedConfig {
     /// Take ICP's step alone when it agrees with the prediction (the grid search only where
     /// ICP has none), instead of the information mean of both.
     pub icp_first: bool,
+    /// Fuse the Doppler translation into an ICP step (its position; the yaw is left). Off:
+    /// on the wheelchair's pillar corridor it moved the position off by 0.4 % of the distance
+    /// (ATE 0.0051 m → 0.039 m), a scale error of the Doppler velocity; the prediction still
+    /// uses it.
+    pub doppler_into_icp: bool,
+    /// Start ICP from the prediction's translation too (else from constant velocity; the
+    /// turn is its start either way).
+    pub icp_from_doppler: bool,
 }
 
 impl Default for FusedConfig {
@@ -63,10 +71,12 @@ impl Default for FusedConfig {
             grid: GridOdometryConfig::default(),
             doppler: DopplerConfig::default(),
             odometry: OdometryConfig::default(),
-            max_prior_disagreement_sigma: 5.0,
+            max_prior_disagreement_sigma: 8.0,
             icp_turn_sigma_fraction: 0.05,
             grid_covariance_scale: 1.0,
             icp_first: true,
+            doppler_into_icp: false,
+            icp_from_doppler: true,
         }
     }
 }
@@ -224,9 +234,16 @@ impl FusedOdometry {
         });
         // Register: both matchers see every frame (each keeps its last one), from the prediction.
         let start = prediction.map(|p| p.step);
+        let icp_start = match (prediction, prev) {
+            (Some(p), Some(from)) if !self.cfg.icp_from_doppler => {
+                let cv = self.odo.predict_step((f.stamp_ns - from) as f64 * 1e-9);
+                Some(Se2::new(cv.x, cv.y, p.step.yaw))
+            }
+            _ => start,
+        };
         let icp = self
             .icp
-            .process_tracks_from(f.stamp_ns, f.tracks, f.turn, start)?
+            .process_tracks_from(f.stamp_ns, f.tracks, f.turn, icp_start)?
             .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
             .map(|mut m| {
                 m.cov[(2, 2)] += (self.cfg.icp_turn_sigma_fraction * m.step.yaw).powi(2);
@@ -319,9 +336,18 @@ impl FusedOdometry {
         dt: f64,
     ) -> (Option<Measured>, StepSources) {
         let gate = self.cfg.max_prior_disagreement_sigma;
+        let (mount, velocities) = (self.mount, prev_v.zip(curr_v));
         let mut agree = |m: Option<Measured>| -> Option<(Measured, f64)> {
             let m = m?;
-            let d2 = mahalanobis2(&m.step, &m.cov, &prediction.step, &prediction.cov)?;
+            // The Doppler translation at the candidate's own yaw rate: with the radar ahead
+            // of base_link, a turn adds ω × mount to the velocity the radar sees.
+            let (mut pred, mut pred_cov) = (prediction.step, prediction.cov);
+            if let Some((p, c)) = &velocities {
+                let (t, tc) = doppler_translation(&mount, p, c, m.step.yaw, dt);
+                (pred.x, pred.y) = (t[0], t[1]);
+                pred_cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&tc);
+            }
+            let d2 = mahalanobis2(&m.step, &m.cov, &pred, &pred_cov)?;
             if d2 <= gate * gate {
                 Some((m, d2))
             } else {
@@ -336,9 +362,18 @@ impl FusedOdometry {
             prediction: false,
         };
         let mut fused = match (icp, grid) {
-            (Some((a, _)), Some(_)) if self.cfg.icp_first => {
-                sources.grid = false;
-                Some(a)
+            // ICP where the grid search agrees; where they disagree, the one nearer a measured
+            // prediction, else the grid search (ICP on tracks loses itself in fast turns).
+            (Some((a, da)), Some((b, db))) if self.cfg.icp_first => {
+                let agree = mahalanobis2(&a.step, &a.cov, &b.step, &b.cov)
+                    .is_some_and(|d2| d2 <= gate * gate);
+                if agree || (prediction.measured && da <= db) {
+                    sources.grid = false;
+                    Some(a)
+                } else {
+                    sources.icp = false;
+                    Some(b)
+                }
             }
             (Some((a, da)), Some((b, db))) => match information_mean(&a, &b, gate) {
                 Some(m) => Some(m),
@@ -359,7 +394,7 @@ impl FusedOdometry {
         if let Some(m) = fused.as_mut() {
             // What the registration did not already take in: Doppler into ICP's step (the
             // grid search fuses it itself), the turn into the grid's (ICP fuses it itself).
-            if sources.icp && !sources.grid {
+            if sources.icp && !sources.grid && self.cfg.doppler_into_icp {
                 if let (Some(p), Some(c)) = (prev_v.as_ref(), curr_v.as_ref()) {
                     // The translation only: through ICP's dy–dyaw correlation Doppler moved
                     // the yaw of a loop's corners (ATE_yaw 0.70° → 2.18°).
