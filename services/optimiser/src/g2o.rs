@@ -1,13 +1,19 @@
 //! g2o text files: `VERTEX_SE2 id x y θ`, `EDGE_SE2 i j dx dy dθ I11 I12 I13 I22 I23 I33`
 //! (information as its upper triangle, row by row) and `FIX id...`, as g2o, GTSAM and the
-//! standard pose-graph data sets (M3500, Intel, ...) write them.
+//! standard pose-graph data sets (M3500, Intel, ...) write them; also TORO's `VERTEX2` and
+//! `EDGE2 i j dx dy dθ I11 I12 I22 I33 I13 I23` (the noisy M3500a/b/c). Edges may name vertices
+//! that have no vertex line (SE-Sync's files hold edges only): those are created, and listed so
+//! that the caller can initialise them (see [`crate::init`]).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use egoradar_types::frames::Se2;
 
+use serde::{Deserialize, Serialize};
+
 use crate::graph::{check_information, check_measurement, Mat3, PoseGraph};
+use crate::init::{initialise, InitMethod, InitReport};
 use crate::solver::{optimise, SolveReport, SolverOptions};
 use crate::OptimiserError;
 
@@ -19,9 +25,19 @@ pub struct G2oError {
     pub reason: String,
 }
 
-/// What `egoradar posegraph optimize` prints: the solve report (`initial_chi2`,
-/// `final_chi2`, `iterations`, ...) with the parser's warnings among its `warnings`.
-pub type Report = SolveReport;
+/// What `egoradar posegraph optimize` prints: the solve report (`initial_chi2` of the
+/// initial guess, `final_chi2`, `iterations`, `converged`, `reason`, ...; the parser's and the
+/// initialisation's warnings among its `warnings`), the initialisation and the times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    #[serde(flatten)]
+    pub solve: SolveReport,
+    pub init: InitReport,
+    /// Reading and parsing the input.
+    pub read_s: f64,
+    /// Formatting and writing the output.
+    pub write_s: f64,
+}
 
 fn err(line: usize, reason: impl Into<String>) -> G2oError {
     G2oError {
@@ -57,10 +73,28 @@ fn id(line: usize, tag: &str, f: &str) -> Result<i64, G2oError> {
         .map_err(|_| err(line, format!("{tag}: `{f}` is not an integer vertex id")))
 }
 
+/// A parsed g2o file.
+#[derive(Debug, Clone, Default)]
+pub struct G2oGraph {
+    pub graph: PoseGraph,
+    /// Things the caller should know (ignored tags, created vertices), also logged.
+    pub warnings: Vec<String>,
+    /// Indices of the vertices that had no vertex line: created at the origin, their pose
+    /// still to be initialised from the edges.
+    pub missing: Vec<usize>,
+}
+
 /// Parse g2o text. Comments (`#`) and blank lines are skipped; tags other than
-/// `VERTEX_SE2`, `EDGE_SE2` and `FIX` are ignored with a warning (returned, and logged).
-/// Vertices may appear after the edges and FIX lines that use them.
+/// `VERTEX_SE2`, `EDGE_SE2`, `VERTEX2`, `EDGE2` and `FIX` are ignored with a warning
+/// (returned, and logged). Vertices may appear after the edges and FIX lines that use them.
+/// Vertices named only by edges are created at the origin (see [`parse_g2o_graph`] for which).
 pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
+    let g = parse_g2o_graph(text)?;
+    Ok((g.graph, g.warnings))
+}
+
+/// [`parse_g2o`], also telling which vertices had no vertex line.
+pub fn parse_g2o_graph(text: &str) -> Result<G2oGraph, G2oError> {
     let mut graph = PoseGraph::new();
     let mut warnings = Vec::new();
     let mut edges: Vec<(usize, i64, i64, Se2, Mat3)> = Vec::new();
@@ -77,7 +111,7 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
         let Some(tag) = fields.next() else { continue };
         let rest: Vec<&str> = fields.collect();
         match tag {
-            "VERTEX_SE2" => {
+            "VERTEX_SE2" | "VERTEX2" => {
                 let Some((first, vals)) = rest.split_first() else {
                     return Err(err(line, "VERTEX_SE2 needs an id and x y θ"));
                 };
@@ -93,20 +127,27 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
                     .add_vertex(vid, Se2::new(x, y, th))
                     .map_err(|e| err(line, e.to_string()))?;
             }
-            "EDGE_SE2" => {
+            "EDGE_SE2" | "EDGE2" => {
                 if rest.len() < 2 {
                     return Err(err(
                         line,
-                        "EDGE_SE2 needs two vertex ids, a measurement and an information matrix",
+                        format!(
+                            "{tag} needs two vertex ids, a measurement and an information matrix"
+                        ),
                     ));
                 }
                 let a = id(line, tag, rest[0])?;
                 let b = id(line, tag, rest[1])?;
                 let v = numbers::<9>(line, tag, &rest[2..])?;
                 let z = Se2::new(v[0], v[1], v[2]);
-                let info = [[v[3], v[4], v[5]], [v[4], v[6], v[7]], [v[5], v[7], v[8]]];
+                let info = if tag == "EDGE2" {
+                    // TORO: I11 I12 I22 I33 I13 I23.
+                    [[v[3], v[4], v[7]], [v[4], v[5], v[8]], [v[7], v[8], v[6]]]
+                } else {
+                    [[v[3], v[4], v[5]], [v[4], v[6], v[7]], [v[5], v[7], v[8]]]
+                };
                 if a == b {
-                    return Err(err(line, format!("EDGE_SE2 from vertex {a} to itself")));
+                    return Err(err(line, format!("{tag} from vertex {a} to itself")));
                 }
                 check_measurement(&z).map_err(|r| err(line, r))?;
                 check_information(&info).map_err(|r| err(line, r))?;
@@ -132,13 +173,38 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
         tracing::warn!("{w}");
         warnings.push(w);
     }
+    // Vertices named only by edges, created in id order so that the smallest holds the gauge
+    // when nothing is fixed (vertex 0 in SE-Sync's files).
+    let mut unknown: Vec<i64> = edges
+        .iter()
+        .flat_map(|&(_, a, b, _, _)| [a, b])
+        .filter(|v| graph.index_of(*v).is_none())
+        .collect();
+    unknown.sort_unstable();
+    unknown.dedup();
+    let mut missing = Vec::with_capacity(unknown.len());
+    for &v in &unknown {
+        missing.push(
+            graph
+                .add_vertex(v, Se2::IDENTITY)
+                .map_err(|e| err(0, e.to_string()))?,
+        );
+    }
+    if !unknown.is_empty() {
+        let shown: Vec<String> = unknown.iter().take(5).map(|i| i.to_string()).collect();
+        let w = format!(
+            "{} vertices have no vertex line (ids {}{}): created, to be initialised from the edges",
+            unknown.len(),
+            shown.join(", "),
+            if unknown.len() > 5 { ", ..." } else { "" }
+        );
+        tracing::warn!("{w}");
+        warnings.push(w);
+    }
     for (line, a, b, z, info) in edges {
-        let ia = graph
-            .index_of(a)
-            .ok_or_else(|| err(line, format!("EDGE_SE2 refers to unknown vertex {a}")))?;
-        let ib = graph
-            .index_of(b)
-            .ok_or_else(|| err(line, format!("EDGE_SE2 refers to unknown vertex {b}")))?;
+        let (Some(ia), Some(ib)) = (graph.index_of(a), graph.index_of(b)) else {
+            return Err(err(line, "an edge's vertex was not created"));
+        };
         graph
             .add_edge(ia, ib, z, info)
             .map_err(|e| err(line, e.to_string()))?;
@@ -148,7 +214,11 @@ pub fn parse_g2o(text: &str) -> Result<(PoseGraph, Vec<String>), G2oError> {
             .fix(v)
             .map_err(|_| err(line, format!("FIX of unknown vertex {v}")))?;
     }
-    Ok((graph, warnings))
+    Ok(G2oGraph {
+        graph,
+        warnings,
+        missing,
+    })
 }
 
 /// Format a graph as g2o text. Numbers use Rust's shortest exact representation, so a
@@ -194,11 +264,16 @@ pub fn format_g2o(graph: &PoseGraph) -> String {
 
 /// Read a g2o file.
 pub fn read_g2o(path: &Path) -> Result<(PoseGraph, Vec<String>), OptimiserError> {
+    read_g2o_graph(path).map(|g| (g.graph, g.warnings))
+}
+
+/// Read a g2o file, also telling which vertices had no vertex line.
+pub fn read_g2o_graph(path: &Path) -> Result<G2oGraph, OptimiserError> {
     let text = std::fs::read_to_string(path).map_err(|source| OptimiserError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    parse_g2o(&text).map_err(|source| OptimiserError::G2oFile {
+    parse_g2o_graph(&text).map_err(|source| OptimiserError::G2oFile {
         path: path.to_path_buf(),
         source,
     })
@@ -220,18 +295,35 @@ pub fn write_g2o(path: &Path, graph: &PoseGraph) -> Result<(), OptimiserError> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
-/// Read `input`, optimise, write the optimised graph to `output`. The report serialises to
-/// JSON with `initial_chi2`, `final_chi2`, `iterations` and the rest of [`SolveReport`].
+/// Read `input`, build the initial guess by `init`, optimise, write the optimised graph to
+/// `output`. The report serialises to JSON with `initial_chi2`, `final_chi2`, `iterations`,
+/// `converged`, `reason` and the rest of [`SolveReport`], and `init`.
 pub fn optimize_g2o(
     input: &Path,
     output: &Path,
     opts: &SolverOptions,
+    init: InitMethod,
 ) -> Result<Report, OptimiserError> {
-    let (mut graph, parse_warnings) = read_g2o(input)?;
-    let mut report = optimise(&mut graph, opts)?;
+    let t0 = std::time::Instant::now();
+    let G2oGraph {
+        mut graph,
+        warnings: parse_warnings,
+        missing,
+    } = read_g2o_graph(input)?;
+    let read_s = t0.elapsed().as_secs_f64();
+    let init = initialise(&mut graph, init, &missing);
+    let mut solve = optimise(&mut graph, opts)?;
+    let t1 = std::time::Instant::now();
     write_g2o(output, &graph)?;
+    let write_s = t1.elapsed().as_secs_f64();
     let mut warnings = parse_warnings;
-    warnings.append(&mut report.warnings);
-    report.warnings = warnings;
-    Ok(report)
+    warnings.extend(init.warnings.iter().cloned());
+    warnings.append(&mut solve.warnings);
+    solve.warnings = warnings;
+    Ok(Report {
+        solve,
+        init,
+        read_s,
+        write_s,
+    })
 }

@@ -2,8 +2,11 @@
 //!
 //! - [`graph`]: the pose graph, the `EdgeSE2` error and its analytic Jacobians.
 //! - [`solver`]: Gauss–Newton and Levenberg–Marquardt on the sparse normal equations (faer's
-//!   sparse Cholesky, the symbolic factorisation reused across iterations), robust kernels.
-//! - [`g2o`]: reading and writing g2o files, and [`optimize_g2o`] for the CLI.
+//!   sparse Cholesky, the symbolic factorisation reused across iterations), robust kernels
+//!   switched on after the least-squares solution, and the reason each solve stopped.
+//! - [`g2o`]: reading and writing g2o files (also TORO's, and edge-only ones), and
+//!   [`optimize_g2o`] for the CLI.
+//! - [`init`]: initial guesses by spanning tree and by chordal relaxation.
 //! - [`loops`]: incremental loop detection from descriptors (seed 001 §2.4).
 //! - [`optimiser`]: [`Optimiser`], the state the optimiser process drives.
 //! - [`synth`]: synthetic Manhattan-world graphs for tests and benchmarks.
@@ -11,6 +14,7 @@
 
 pub mod g2o;
 pub mod graph;
+pub mod init;
 pub mod loops;
 pub mod optimiser;
 pub mod solver;
@@ -19,13 +23,20 @@ pub mod verify;
 
 use std::path::PathBuf;
 
-pub use g2o::{format_g2o, optimize_g2o, parse_g2o, read_g2o, write_g2o, G2oError, Report};
+pub use g2o::{
+    format_g2o, optimize_g2o, parse_g2o, parse_g2o_graph, read_g2o, read_g2o_graph, write_g2o,
+    G2oError, G2oGraph, Report,
+};
 pub use graph::{Edge, Mat3, PoseGraph, Vertex, SEED001_INFORMATION};
+pub use init::{chordal, initialise, spanning_tree, InitMethod, InitReport};
 pub use loops::{
     revisit_precision_recall, LoopCandidate, LoopDetector, LoopDetectorConfig, RevisitScore,
 };
 pub use optimiser::{Optimiser, OptimiserConfig};
-pub use solver::{optimise, Algorithm, RobustKernel, SolveReport, SolverOptions};
+pub use solver::{
+    optimise, Algorithm, KernelStage, RobustKernel, SolveReport, SolverOptions, StageReport,
+    StopReason,
+};
 
 /// Everything that can go wrong in this crate. Bad input is an error, never a panic.
 #[derive(Debug, thiserror::Error)]

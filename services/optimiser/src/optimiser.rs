@@ -35,8 +35,11 @@ impl Default for OptimiserConfig {
             // Gauss–Newton with DCS, Levenberg–Marquardt taking over if the Hessian is not
             // positive definite: on the 10,000-pose benchmark graph GN + DCS converges in
             // 0.85 s and LM + DCS in 1.18 s, to the same minimum (`benches/posegraph.rs`).
+            // The kernel from the start: the graph is warm-started from the last solution and
+            // odometry, where the annealed DCS was tuned (see `KernelStage`).
             solver: SolverOptions {
                 algorithm: crate::Algorithm::GaussNewton,
+                kernel_stage: crate::KernelStage::FromStart,
                 ..SolverOptions::default()
             },
             use_step_covariance: true,

@@ -85,6 +85,21 @@ impl RobustKernel {
     }
 }
 
+/// When the robust kernel is switched on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelStage {
+    /// From the first iteration (with the graduated width of `kernel_annealing`). Suits a
+    /// warm start close to the solution, as in the online optimiser.
+    FromStart,
+    /// Plain least squares to convergence first, then the kernel from that solution. A
+    /// redescending kernel evaluated at a poor initial guess sees every loop closure as an
+    /// outlier and switches it off, which freezes the guess (ring.g2o under DCS from its
+    /// odometry: χ² 2.04·10⁶ where the optimum is 11.16); at the least-squares solution the
+    /// true loops agree and only edges that contradict the rest stand out.
+    AfterLeastSquares,
+}
+
 /// Options of a solve.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -93,12 +108,24 @@ pub struct SolverOptions {
     pub kernel: RobustKernel,
     /// Φ for DCS; δ for Huber and Cauchy (compared with √χ²_e), as g2o's `-robustKernelWidth`.
     pub kernel_width: f64,
+    pub kernel_stage: KernelStage,
+    /// Under [`KernelStage::AfterLeastSquares`], the kernel stage runs only when some edge's
+    /// χ²_e at the least-squares solution exceeds this: below it an edge is a plausible
+    /// inlier, and a kernel would only trade the least-squares optimum for a biased one
+    /// (DCS with Φ = 10 down-weights 2 % of true 3-DoF inliers). `None`: the χ²(3) value
+    /// that an inlier exceeds with probability 1 % / m in a graph of m edges (so 1 % over the
+    /// whole graph; 29.4 for M3500's 5,453 edges).
+    pub outlier_chi2: Option<f64>,
+    /// Outer iterations (linearisations) over the whole solve, all stages together.
     pub max_iterations: usize,
-    /// Converged when an accepted step lowers the robust cost by less than this fraction.
+    /// Converged when an undamped step lowers the cost by less than this fraction of it.
     pub relative_tolerance: f64,
-    /// Converged when the largest update component is below this (m or rad).
+    /// Converged when an undamped step is shorter than this relative to the state:
+    /// ‖Δx‖ ≤ tol·(‖x‖ + tol), as Ceres' `parameter_tolerance`.
     pub step_tolerance: f64,
-    /// LM's initial damping is this times the largest diagonal entry of H (Nielsen's τ).
+    /// Converged when the gradient's largest component, ‖Σ Jᵀ w Ω e‖∞, is below this.
+    pub gradient_tolerance: f64,
+    /// LM's initial damping λ₀, relative to the diagonal of H (the damping is λ·diag(H)).
     pub lm_tau: f64,
     /// Threads for the factorisation: 1 sequential, 0 all of rayon's.
     pub threads: usize,
@@ -129,18 +156,97 @@ impl Default for SolverOptions {
             kernel: RobustKernel::Dcs,
             // χ² of a 3-DoF inlier is below 11.3 with 99 % probability.
             kernel_width: 10.0,
+            kernel_stage: KernelStage::FromStart,
+            outlier_chi2: None,
             max_iterations: 100,
             // Not looser: under DCS the cost can creep for a few iterations while loops switch
             // back in (at 1e-5 LM stops on such a plateau in the 1500-pose test graph).
             relative_tolerance: 1e-6,
-            step_tolerance: 1e-10,
-            lm_tau: 1e-5,
+            step_tolerance: 1e-8,
+            gradient_tolerance: 1e-10,
+            lm_tau: 1e-8,
             threads: 1,
             kernel_annealing: true,
             kernel_annealing_quantile: 0.5,
             fallback_to_lm: true,
         }
     }
+}
+
+impl SolverOptions {
+    /// The CLI's defaults for a graph of unknown origin (the public benchmarks, a poor or
+    /// missing initial guess): LM, and DCS only after the least-squares solution.
+    ///
+    /// The price: a false loop whose error the least-squares solution spreads evenly over the
+    /// edges of its cycle cannot be told from them there, so the kernel stage keeps it. When
+    /// the initial guess is trustworthy (dead-reckoned odometry, as in the online optimiser)
+    /// the kernel from the start ([`KernelStage::FromStart`], the [`Default`]) switches such
+    /// a loop off.
+    pub fn batch() -> Self {
+        Self {
+            kernel_stage: KernelStage::AfterLeastSquares,
+            ..Self::default()
+        }
+    }
+}
+
+/// Why a solve (or one stage of it) stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// Nothing to optimise: no free vertex, no edge, or a zero cost.
+    NothingToDo,
+    /// An undamped step lowered the cost by less than `relative_tolerance` of it (or the
+    /// model predicted no more than that).
+    RelativeDecrease,
+    /// An undamped step shorter than `step_tolerance` relative to the state.
+    SmallStep,
+    /// The gradient fell below `gradient_tolerance`.
+    SmallGradient,
+    /// `max_iterations` reached first.
+    MaxIterations,
+    /// LM's damping grew past 10¹⁶·diag(H) without finding a step that lowers the cost.
+    LambdaOverflow,
+    /// Gauss–Newton found no step along its direction that lowers the cost (and was not
+    /// allowed to hand over to LM).
+    NoDescent,
+}
+
+impl StopReason {
+    /// Whether this reason is a convergence criterion (the others mean "gave up").
+    pub fn converged(self) -> bool {
+        matches!(
+            self,
+            StopReason::NothingToDo
+                | StopReason::RelativeDecrease
+                | StopReason::SmallStep
+                | StopReason::SmallGradient
+        )
+    }
+
+    /// The name used in reports, as serialised.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::NothingToDo => "nothing_to_do",
+            StopReason::RelativeDecrease => "relative_decrease",
+            StopReason::SmallStep => "small_step",
+            StopReason::SmallGradient => "small_gradient",
+            StopReason::MaxIterations => "max_iterations",
+            StopReason::LambdaOverflow => "lambda_overflow",
+            StopReason::NoDescent => "no_descent",
+        }
+    }
+}
+
+/// One stage of a solve: plain least squares, then the kernel (see [`KernelStage`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageReport {
+    pub kernel: RobustKernel,
+    pub algorithm: Algorithm,
+    pub iterations: usize,
+    pub reason: StopReason,
+    /// χ² (without the kernel) at the end of the stage.
+    pub chi2: f64,
 }
 
 /// The outcome of a solve.
@@ -157,9 +263,18 @@ pub struct SolveReport {
     /// Numeric Cholesky factorisations, the dominant cost (LM refactors after each rejected
     /// damping).
     pub factorisations: usize,
+    /// Only when the last stage met a convergence criterion (see [`StopReason::converged`]).
     pub converged: bool,
+    /// Why the last stage stopped.
+    pub reason: StopReason,
     pub algorithm: Algorithm,
     pub kernel: RobustKernel,
+    pub kernel_stage: KernelStage,
+    /// Under [`KernelStage::AfterLeastSquares`]: the outlier threshold used, and how many
+    /// edges exceeded it at the least-squares solution (none: the kernel stage was skipped).
+    pub outlier_chi2: Option<f64>,
+    pub outliers: usize,
+    pub stages: Vec<StageReport>,
     pub vertices: usize,
     pub edges: usize,
     /// Vertices held constant: fixed ones and those not connected to a fixed one.
@@ -313,16 +428,81 @@ fn scale3(m: &Mat3, w: f64) -> Mat3 {
 }
 
 /// (raw χ², robust cost) of the graph at `poses`.
-fn costs(graph: &PoseGraph, poses: &[Se2], opts: &SolverOptions, width: f64) -> (f64, f64) {
+fn costs(graph: &PoseGraph, poses: &[Se2], kernel: RobustKernel, width: f64) -> (f64, f64) {
     let mut chi2 = 0.0;
     let mut robust = 0.0;
     for e in &graph.edges {
         let r = edge_error(&poses[e.from], &poses[e.to], &e.measurement);
         let e2 = quad(&e.information, &r);
         chi2 += e2;
-        robust += opts.kernel.robustify(e2, width).0;
+        robust += kernel.robustify(e2, width).0;
     }
     (chi2, robust)
+}
+
+/// How many edges have χ²_e above `threshold` at `poses`.
+fn count_above(graph: &PoseGraph, poses: &[Se2], threshold: f64) -> usize {
+    graph
+        .edges
+        .iter()
+        .filter(|e| {
+            let r = edge_error(&poses[e.from], &poses[e.to], &e.measurement);
+            quad(&e.information, &r) > threshold
+        })
+        .count()
+}
+
+/// erfc to a relative error below 1.2·10⁻⁷ (the Chebyshev fit of Numerical Recipes §6.2).
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let r = t * poly.exp();
+    if x >= 0.0 {
+        r
+    } else {
+        2.0 - r
+    }
+}
+
+/// P(χ²₃ > x) = erfc(√(x/2)) + √(2x/π)·e^(−x/2).
+fn chi2_3dof_survival(x: f64) -> f64 {
+    if x <= 0.0 {
+        return 1.0;
+    }
+    erfc((0.5 * x).sqrt()) + (2.0 * x / std::f64::consts::PI).sqrt() * (-0.5 * x).exp()
+}
+
+/// The x with P(χ²₃ > x) = p, by bisection (p in (0, 1)).
+pub fn chi2_3dof_quantile(p: f64) -> f64 {
+    let p = p.clamp(1e-300, 1.0);
+    let (mut lo, mut hi) = (0.0f64, 1500.0f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if chi2_3dof_survival(mid) > p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// Whether the kernel weighs every edge 1 at `poses` (each χ²_e within its quadratic part):
+/// true for DCS and Huber near an inlier-only solution, never for Cauchy.
+fn kernel_is_identity(graph: &PoseGraph, poses: &[Se2], kernel: RobustKernel, width: f64) -> bool {
+    graph.edges.iter().all(|e| {
+        let r = edge_error(&poses[e.from], &poses[e.to], &e.measurement);
+        let e2 = quad(&e.information, &r);
+        kernel.robustify(e2, width) == (e2, 1.0)
+    })
 }
 
 /// The `q` quantile over edges of χ²_e (0 without edges); `q` in [0, 1].
@@ -349,7 +529,7 @@ fn linearise(
     graph: &PoseGraph,
     st: &Structure,
     poses: &[Se2],
-    opts: &SolverOptions,
+    kernel: RobustKernel,
     width: f64,
     values: &mut [f64],
     b: &mut [f64],
@@ -363,7 +543,7 @@ fn linearise(
         }
         let (r, ja, jb) = edge_error_jacobians(&poses[e.from], &poses[e.to], &e.measurement);
         let e2 = quad(&e.information, &r);
-        let (_, w) = opts.kernel.robustify(e2, width);
+        let (_, w) = kernel.robustify(e2, width);
         let om = scale3(&e.information, w);
         let om_e = mv(&om, &r);
         if let Some(bi) = bi {
@@ -490,7 +670,7 @@ impl Cholesky {
 /// Which vertices the solver holds: the fixed ones, and any not connected to a fixed one
 /// through edges (their position is undetermined, which would make H singular). Without any
 /// fixed vertex the first one becomes the gauge.
-fn held_vertices(graph: &PoseGraph, warnings: &mut Vec<String>) -> Vec<bool> {
+pub(crate) fn held_vertices(graph: &PoseGraph, warnings: &mut Vec<String>) -> Vec<bool> {
     let n = graph.vertices.len();
     let mut held: Vec<bool> = graph.vertices.iter().map(|v| v.fixed).collect();
     if n == 0 {
@@ -559,6 +739,390 @@ fn apply(st: &Structure, poses: &[Se2], dx: &[f64], out: &mut [Se2]) {
     }
 }
 
+/// LM gives up when its damping exceeds this multiple of diag(H): the step is then 10⁻¹⁶ of
+/// the Gauss–Newton step in every direction, nothing a further increase could change.
+const LM_MAX_LAMBDA: f64 = 1e16;
+
+/// Below this λ the damping is under round-off even for a pose graph's softest modes (the
+/// smallest eigenvalue of a chain of N poses is about π²/N² of the diagonal), so a damped step
+/// is the Gauss–Newton step. Above it, a small damped step or decrease may only mean that the
+/// trust region is small: before calling that convergence the solver checks the undamped
+/// model (see [`Workspace::undamped_check`]).
+const LM_UNDAMPED_LAMBDA: f64 = 1e-12;
+
+/// What the undamped model says at the current linearisation.
+enum UndampedCheck {
+    /// It promises nothing more: converged, for this reason.
+    Converged(StopReason),
+    /// Its step lowers the cost to this; the step is in `trial` and `dx`.
+    Step(f64),
+    /// Neither: go on damping.
+    NoHelp,
+}
+
+/// Buffers of one solve, shared by its stages.
+struct Workspace<'a> {
+    graph: &'a PoseGraph,
+    st: &'a Structure,
+    chol: Cholesky,
+    h: Vec<f64>,
+    h_damped: Vec<f64>,
+    /// LM's scaling: diag(H), clamped away from zero.
+    d: Vec<f64>,
+    b: Vec<f64>,
+    dx: Vec<f64>,
+    trial: Vec<Se2>,
+}
+
+fn norm2(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+fn inf_norm(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// ‖x‖ over the free vertices, the scale of [`SolverOptions::step_tolerance`].
+fn state_norm(st: &Structure, poses: &[Se2]) -> f64 {
+    poses
+        .iter()
+        .zip(&st.block)
+        .filter(|(_, b)| b.is_some())
+        .map(|(p, _)| p.x * p.x + p.y * p.y + p.yaw * p.yaw)
+        .sum::<f64>()
+        .sqrt()
+}
+
+impl Workspace<'_> {
+    /// Solve the undamped system at the current linearisation (H and b at `poses`): converged
+    /// when its step is small or it predicts a decrease below `relative_tolerance`; otherwise
+    /// its step, when that lowers the cost.
+    #[allow(clippy::too_many_arguments)]
+    fn undamped_check(
+        &mut self,
+        poses: &[Se2],
+        kernel: RobustKernel,
+        width: f64,
+        cost: f64,
+        x_norm: f64,
+        opts: &SolverOptions,
+        report: &mut SolveReport,
+    ) -> UndampedCheck {
+        for (d, g) in self.dx.iter_mut().zip(&self.b) {
+            *d = -g;
+        }
+        report.factorisations += 1;
+        if !self.chol.solve(self.st, &self.h, &mut self.dx) {
+            // H itself is singular (no information along some direction): the damped
+            // criteria are all there is.
+            return UndampedCheck::NoHelp;
+        }
+        if norm2(&self.dx) <= opts.step_tolerance * (x_norm + opts.step_tolerance) {
+            return UndampedCheck::Converged(StopReason::SmallStep);
+        }
+        let predicted: f64 = -self.dx.iter().zip(&self.b).map(|(d, g)| d * g).sum::<f64>();
+        if predicted <= opts.relative_tolerance * cost {
+            return UndampedCheck::Converged(StopReason::RelativeDecrease);
+        }
+        apply(self.st, poses, &self.dx, &mut self.trial);
+        let c = costs(self.graph, &self.trial, kernel, width).1;
+        if c.is_finite() && c < cost {
+            UndampedCheck::Step(c)
+        } else {
+            UndampedCheck::NoHelp
+        }
+    }
+
+    /// Run one stage: minimise Σ ρ(χ²_e) under `kernel` from `poses` (updated in place) for
+    /// at most `budget` iterations.
+    fn stage(
+        &mut self,
+        poses: &mut Vec<Se2>,
+        kernel: RobustKernel,
+        anneal: bool,
+        opts: &SolverOptions,
+        budget: usize,
+        report: &mut SolveReport,
+    ) -> Result<StageReport, OptimiserError> {
+        let graph = self.graph;
+        let st = self.st;
+        let n = st.n();
+        // The annealed width, in the kernel's own units (Φ for DCS, δ for Cauchy).
+        let mut width = opts.kernel_width;
+        if anneal && matches!(kernel, RobustKernel::Dcs | RobustKernel::Cauchy) {
+            let start_chi2 = quantile_chi2(graph, poses, opts.kernel_annealing_quantile);
+            width = match kernel {
+                RobustKernel::Dcs => width.max(start_chi2),
+                _ => width.max(start_chi2.sqrt()),
+            };
+        }
+        let mut cost = costs(graph, poses, kernel, width).1;
+        let mut lambda = 0.0;
+        let mut nu = 2.0;
+        let mut algorithm = opts.algorithm;
+        let mut iterations = 0;
+        let mut reason = StopReason::MaxIterations;
+        let mut pending_check: Option<StopReason> = None;
+        'outer: while iterations < budget {
+            if cost == 0.0 {
+                reason = StopReason::NothingToDo;
+                break;
+            }
+            let annealing = width > opts.kernel_width;
+            linearise(graph, st, poses, kernel, width, &mut self.h, &mut self.b);
+            if inf_norm(&self.b) <= opts.gradient_tolerance {
+                if annealing {
+                    width = (width * 0.5).max(opts.kernel_width);
+                    cost = costs(graph, poses, kernel, width).1;
+                    continue;
+                }
+                reason = StopReason::SmallGradient;
+                break;
+            }
+            iterations += 1;
+            let x_norm = state_norm(st, poses);
+            let small_step =
+                |dx: &[f64]| norm2(dx) <= opts.step_tolerance * (x_norm + opts.step_tolerance);
+            // (new cost, whether the step was undamped: the full GN step, or LM with
+            // λ ≤ LM_UNDAMPED_LAMBDA), or the reason to stop.
+            let accepted: Option<(f64, bool)>;
+            match algorithm {
+                Algorithm::GaussNewton => {
+                    for (d, g) in self.dx.iter_mut().zip(&self.b) {
+                        *d = -g;
+                    }
+                    report.factorisations += 1;
+                    if !self.chol.solve(st, &self.h, &mut self.dx) {
+                        if !opts.fallback_to_lm {
+                            return Err(OptimiserError::Solver(
+                                "Gauss–Newton: the Hessian is not positive definite (degenerate information?); try Levenberg–Marquardt"
+                                    .into(),
+                            ));
+                        }
+                        report.warnings.push(format!(
+                            "Gauss–Newton: the Hessian is not positive definite at iteration {}; Levenberg–Marquardt from here",
+                            report.iterations + iterations
+                        ));
+                        algorithm = Algorithm::LevenbergMarquardt;
+                        iterations -= 1;
+                        continue;
+                    }
+                    if !annealing && small_step(&self.dx) {
+                        reason = StopReason::SmallStep;
+                        break;
+                    }
+                    // The model's decrease for the full step: −2bᵀΔx − ΔxᵀHΔx = −bᵀΔx.
+                    let predicted: f64 =
+                        -self.dx.iter().zip(&self.b).map(|(d, g)| d * g).sum::<f64>();
+                    // Backtrack along the GN direction when the full step raises the cost (a
+                    // redescending kernel far from the solution): costs only, no refactoring.
+                    let mut found = None;
+                    for halving in 0..12 {
+                        apply(st, poses, &self.dx, &mut self.trial);
+                        let (_, c) = costs(graph, &self.trial, kernel, width);
+                        if c.is_finite() && c <= cost * (1.0 + 1e-12) {
+                            found = Some((c, halving == 0));
+                            break;
+                        }
+                        for d in self.dx.iter_mut() {
+                            *d *= 0.5;
+                        }
+                    }
+                    if found.is_none() && !annealing {
+                        if predicted <= opts.relative_tolerance * cost {
+                            // The model promises nothing more: at the minimum to precision.
+                            reason = StopReason::RelativeDecrease;
+                            break;
+                        }
+                        if !opts.fallback_to_lm {
+                            report.warnings.push(
+                                "Gauss–Newton found no step that lowers the cost; Levenberg–Marquardt may get further"
+                                    .into(),
+                            );
+                            reason = StopReason::NoDescent;
+                            break;
+                        }
+                        report.warnings.push(format!(
+                            "Gauss–Newton found no step that lowers the cost at iteration {}; Levenberg–Marquardt from here",
+                            report.iterations + iterations
+                        ));
+                        algorithm = Algorithm::LevenbergMarquardt;
+                        continue;
+                    }
+                    accepted = found;
+                }
+                Algorithm::LevenbergMarquardt => {
+                    if lambda == 0.0 {
+                        lambda = opts.lm_tau;
+                    }
+                    // A criterion met by the last (damped) step: confirm it undamped here.
+                    if let Some(_met) = pending_check.take() {
+                        match self.undamped_check(poses, kernel, width, cost, x_norm, opts, report)
+                        {
+                            UndampedCheck::Converged(r) => {
+                                reason = r;
+                                break 'outer;
+                            }
+                            UndampedCheck::Step(c) => {
+                                std::mem::swap(poses, &mut self.trial);
+                                cost = c;
+                                continue 'outer;
+                            }
+                            UndampedCheck::NoHelp => {}
+                        }
+                    }
+                    let max_diag = (0..n)
+                        .map(|c| self.h[st.diag_index(c)])
+                        .fold(0.0f64, f64::max);
+                    // Marquardt's scaling makes λ dimensionless (metres against radians,
+                    // information of any scale); the floor keeps a direction without
+                    // information (zero curvature) damped too.
+                    let floor = (1e-9 * max_diag).max(f64::MIN_POSITIVE);
+                    for c in 0..n {
+                        self.d[c] = self.h[st.diag_index(c)].max(floor);
+                    }
+                    let mut found = None;
+                    let mut checked = false;
+                    loop {
+                        self.h_damped.copy_from_slice(&self.h);
+                        for c in 0..n {
+                            self.h_damped[st.diag_index(c)] += lambda * self.d[c];
+                        }
+                        for (d, g) in self.dx.iter_mut().zip(&self.b) {
+                            *d = -g;
+                        }
+                        report.factorisations += 1;
+                        let undamped = lambda <= LM_UNDAMPED_LAMBDA;
+                        let mut criterion = None;
+                        if self.chol.solve(st, &self.h_damped, &mut self.dx) {
+                            if !annealing && small_step(&self.dx) {
+                                criterion = Some(StopReason::SmallStep);
+                            } else {
+                                apply(st, poses, &self.dx, &mut self.trial);
+                                let (_, c) = costs(graph, &self.trial, kernel, width);
+                                // The model's decrease: −2bᵀΔx − ΔxᵀHΔx = Δxᵀ(λDΔx − b).
+                                let predicted: f64 = self
+                                    .dx
+                                    .iter()
+                                    .zip(&self.b)
+                                    .zip(&self.d)
+                                    .map(|((dx, g), d)| dx * (lambda * d * dx - g))
+                                    .sum();
+                                let rho = (cost - c) / predicted.max(f64::MIN_POSITIVE);
+                                if c.is_finite() && rho > 0.0 {
+                                    // Nielsen's update: shrink the damping by up to 3 when
+                                    // the model predicted well, keep it when ρ ≈ 1/2.
+                                    lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                                    lambda = lambda.max(1e-20);
+                                    nu = 2.0;
+                                    found = Some((c, undamped));
+                                    break;
+                                }
+                                if !annealing && predicted <= opts.relative_tolerance * cost {
+                                    criterion = Some(StopReason::RelativeDecrease);
+                                }
+                            }
+                        }
+                        if let Some(r) = criterion {
+                            if undamped {
+                                reason = r;
+                                break 'outer;
+                            }
+                            if !checked {
+                                // Once per linearisation: more damping cannot change it.
+                                checked = true;
+                                match self.undamped_check(
+                                    poses, kernel, width, cost, x_norm, opts, report,
+                                ) {
+                                    UndampedCheck::Converged(r) => {
+                                        reason = r;
+                                        break 'outer;
+                                    }
+                                    UndampedCheck::Step(c) => {
+                                        found = Some((c, false));
+                                        break;
+                                    }
+                                    UndampedCheck::NoHelp => {}
+                                }
+                            }
+                        }
+                        // Rejected: shrink the trust region.
+                        lambda *= nu;
+                        nu *= 2.0;
+                        if lambda > LM_MAX_LAMBDA {
+                            break;
+                        }
+                    }
+                    if found.is_none() {
+                        if annealing {
+                            // At the minimum for this width: narrow the kernel and go on.
+                            width = (width * 0.5).max(opts.kernel_width);
+                            cost = costs(graph, poses, kernel, width).1;
+                            lambda = 0.0;
+                            nu = 2.0;
+                            continue;
+                        }
+                        reason = StopReason::LambdaOverflow;
+                        break;
+                    }
+                    accepted = found;
+                }
+            }
+            let Some((new_cost, undamped)) = accepted else {
+                // Only while annealing: at the minimum for this width, narrow the kernel.
+                width = (width * 0.5).max(opts.kernel_width);
+                cost = costs(graph, poses, kernel, width).1;
+                continue;
+            };
+            std::mem::swap(poses, &mut self.trial);
+            let decrease = cost - new_cost;
+            cost = new_cost;
+            if annealing {
+                // Halve the width, or drop it at once to the median χ² once the graph has come
+                // together (the median edge is an inlier).
+                let median = quantile_chi2(graph, poses, 0.5);
+                let median = match kernel {
+                    RobustKernel::Dcs => median,
+                    _ => median.sqrt(),
+                };
+                width = (width * 0.5).min(median).max(opts.kernel_width);
+                cost = costs(graph, poses, kernel, width).1;
+                continue;
+            }
+            let met = if decrease <= opts.relative_tolerance * cost.max(f64::MIN_POSITIVE) {
+                Some(StopReason::RelativeDecrease)
+            } else if small_step(&self.dx) {
+                Some(StopReason::SmallStep)
+            } else {
+                None
+            };
+            if let Some(r) = met {
+                if undamped {
+                    reason = r;
+                    break;
+                }
+                // A damped LM step: confirm at the next linearisation. (A shortened GN
+                // step just goes on.)
+                if algorithm == Algorithm::LevenbergMarquardt {
+                    pending_check = Some(r);
+                }
+            }
+            if cost == 0.0 {
+                reason = StopReason::NothingToDo;
+                break;
+            }
+        }
+        report.iterations += iterations;
+        Ok(StageReport {
+            kernel,
+            algorithm,
+            iterations,
+            reason,
+            chi2: costs(graph, poses, RobustKernel::None, 1.0).0,
+        })
+    }
+}
+
 /// Optimise the graph's poses in place.
 pub fn optimise(
     graph: &mut PoseGraph,
@@ -579,6 +1143,12 @@ pub fn optimise(
             opts.kernel_annealing_quantile
         )));
     }
+    if !(opts.lm_tau.is_finite() && opts.lm_tau > 0.0) {
+        return Err(OptimiserError::Solver(format!(
+            "LM's initial damping must be positive and finite, got {}",
+            opts.lm_tau
+        )));
+    }
     let mut warnings = Vec::new();
     let held = held_vertices(graph, &mut warnings);
     for w in &warnings {
@@ -586,7 +1156,7 @@ pub fn optimise(
     }
     let st = Structure::build(graph, &held);
     let mut poses = graph.poses();
-    let (chi0, cost0) = costs(graph, &poses, opts, opts.kernel_width);
+    let (chi0, cost0) = costs(graph, &poses, opts.kernel, opts.kernel_width);
     let mut report = SolveReport {
         initial_chi2: chi0,
         final_chi2: chi0,
@@ -595,8 +1165,13 @@ pub fn optimise(
         iterations: 0,
         factorisations: 0,
         converged: false,
+        reason: StopReason::NothingToDo,
         algorithm: opts.algorithm,
         kernel: opts.kernel,
+        kernel_stage: opts.kernel_stage,
+        outlier_chi2: None,
+        outliers: 0,
+        stages: Vec::new(),
         vertices: graph.vertices.len(),
         edges: graph.edges.len(),
         held_vertices: held.iter().filter(|&&h| h).count(),
@@ -615,159 +1190,68 @@ pub fn optimise(
         1 => Par::Seq,
         t => Par::rayon(t),
     };
-    let mut chol = Cholesky::new(&st, par)?;
     let n = st.n();
-    let mut h = vec![0.0; st.row_idx.len()];
-    let mut h_damped = vec![0.0; st.row_idx.len()];
-    let mut b = vec![0.0; n];
-    let mut dx = vec![0.0; n];
-    let mut trial = poses.clone();
-    // The annealed width, in the kernel's own units (Φ for DCS, δ for Cauchy).
-    let mut width = opts.kernel_width;
-    if opts.kernel_annealing && matches!(opts.kernel, RobustKernel::Dcs | RobustKernel::Cauchy) {
-        let start_chi2 = quantile_chi2(graph, &poses, opts.kernel_annealing_quantile);
-        width = match opts.kernel {
-            RobustKernel::Dcs => width.max(start_chi2),
-            _ => width.max(start_chi2.sqrt()),
-        };
+    let mut ws = Workspace {
+        graph,
+        st: &st,
+        chol: Cholesky::new(&st, par)?,
+        h: vec![0.0; st.row_idx.len()],
+        h_damped: vec![0.0; st.row_idx.len()],
+        d: vec![0.0; n],
+        b: vec![0.0; n],
+        dx: vec![0.0; n],
+        trial: poses.clone(),
+    };
+    let staged =
+        opts.kernel_stage == KernelStage::AfterLeastSquares && opts.kernel != RobustKernel::None;
+    if staged {
+        let s = ws.stage(
+            &mut poses,
+            RobustKernel::None,
+            false,
+            opts,
+            opts.max_iterations,
+            &mut report,
+        )?;
+        report.stages.push(s);
     }
-    let mut cost = costs(graph, &poses, opts, width).1;
-    let mut lambda = 0.0;
-    let mut nu = 2.0;
-    let mut algorithm = opts.algorithm;
-
-    while report.iterations < opts.max_iterations {
-        linearise(graph, &st, &poses, opts, width, &mut h, &mut b);
-        report.iterations += 1;
-        let mut accepted = None;
-        match algorithm {
-            Algorithm::GaussNewton => {
-                for (d, g) in dx.iter_mut().zip(&b) {
-                    *d = -g;
-                }
-                report.factorisations += 1;
-                if !chol.solve(&st, &h, &mut dx) {
-                    if !opts.fallback_to_lm {
-                        return Err(OptimiserError::Solver(
-                            "Gauss–Newton: the Hessian is not positive definite (degenerate information?); try Levenberg–Marquardt"
-                                .into(),
-                        ));
-                    }
-                    report.warnings.push(format!(
-                        "Gauss–Newton: the Hessian is not positive definite at iteration {}; Levenberg–Marquardt from here",
-                        report.iterations
-                    ));
-                    algorithm = Algorithm::LevenbergMarquardt;
-                    report.iterations -= 1;
-                    continue;
-                }
-                // Backtrack along the GN direction when the full step raises the cost (a
-                // redescending kernel far from the solution): costs only, no refactorisation.
-                for _ in 0..12 {
-                    apply(&st, &poses, &dx, &mut trial);
-                    let (_, c) = costs(graph, &trial, opts, width);
-                    if c.is_finite() && c <= cost * (1.0 + 1e-12) {
-                        accepted = Some(c);
-                        break;
-                    }
-                    for d in dx.iter_mut() {
-                        *d *= 0.5;
-                    }
-                }
-                if accepted.is_none() && width <= opts.kernel_width {
-                    if !opts.fallback_to_lm {
-                        report.warnings.push(
-                            "Gauss–Newton found no step that lowers the cost; Levenberg–Marquardt may get further"
-                                .into(),
-                        );
-                        break;
-                    }
-                    report.warnings.push(format!(
-                        "Gauss–Newton found no step that lowers the cost at iteration {}; Levenberg–Marquardt from here",
-                        report.iterations
-                    ));
-                    algorithm = Algorithm::LevenbergMarquardt;
-                    continue;
-                }
-            }
-            Algorithm::LevenbergMarquardt => {
-                if lambda == 0.0 {
-                    let max_diag = (0..n).map(|c| h[st.diag_index(c)]).fold(0.0f64, f64::max);
-                    lambda = opts.lm_tau * max_diag.max(1e-12);
-                }
-                // Up to 10 damping increases per linearisation, as g2o does.
-                for _ in 0..10 {
-                    h_damped.copy_from_slice(&h);
-                    for c in 0..n {
-                        h_damped[st.diag_index(c)] += lambda;
-                    }
-                    for (d, g) in dx.iter_mut().zip(&b) {
-                        *d = -g;
-                    }
-                    report.factorisations += 1;
-                    if !chol.solve(&st, &h_damped, &mut dx) {
-                        lambda *= nu;
-                        nu *= 2.0;
-                        continue;
-                    }
-                    apply(&st, &poses, &dx, &mut trial);
-                    let (_, c) = costs(graph, &trial, opts, width);
-                    let predicted: f64 = dx.iter().zip(&b).map(|(d, g)| d * (lambda * d - g)).sum();
-                    let rho = (cost - c) / predicted.max(f64::MIN_POSITIVE);
-                    if c.is_finite() && c <= cost && rho > 0.0 {
-                        lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
-                        nu = 2.0;
-                        accepted = Some(c);
-                        break;
-                    }
-                    lambda *= nu;
-                    nu *= 2.0;
-                    if !lambda.is_finite() {
-                        break;
-                    }
-                }
-            }
-        }
-        let annealing = width > opts.kernel_width;
-        let Some(new_cost) = accepted else {
-            if annealing {
-                // At the minimum for this width: narrow the kernel and go on.
-                width = (width * 0.5).max(opts.kernel_width);
-                cost = costs(graph, &poses, opts, width).1;
-                continue;
-            }
-            // No step lowers the cost: we are at a (local) minimum to machine precision.
-            report.converged = true;
-            break;
-        };
-        let step = dx.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        std::mem::swap(&mut poses, &mut trial);
-        let decrease = cost - new_cost;
-        cost = new_cost;
-        if annealing {
-            // Halve the width, or drop it at once to the median χ² once the graph has come
-            // together (the median edge is an inlier).
-            let median = quantile_chi2(graph, &poses, 0.5);
-            let median = match opts.kernel {
-                RobustKernel::Dcs => median,
-                _ => median.sqrt(),
-            };
-            width = (width * 0.5).min(median).max(opts.kernel_width);
-            cost = costs(graph, &poses, opts, width).1;
-            continue;
-        }
-        if decrease <= opts.relative_tolerance * cost.max(f64::MIN_POSITIVE)
-            || step < opts.step_tolerance
-            || cost == 0.0
-        {
-            report.converged = true;
-            break;
-        }
+    let budget = opts.max_iterations.saturating_sub(report.iterations);
+    let skip = staged && {
+        let threshold = opts
+            .outlier_chi2
+            .unwrap_or_else(|| chi2_3dof_quantile(0.01 / graph.edges.len() as f64));
+        report.outlier_chi2 = Some(threshold);
+        report.outliers = count_above(graph, &poses, threshold);
+        // No outlier; or every edge within the kernel's quadratic part, where its cost,
+        // gradient and Hessian are the plain ones: the least-squares solution stands.
+        report.outliers == 0 || kernel_is_identity(graph, &poses, opts.kernel, opts.kernel_width)
+    };
+    if skip {
+        let last = report.stages[0].clone();
+        report.reason = last.reason;
+        report.converged = last.reason.converged();
+        report.stages.push(StageReport {
+            kernel: opts.kernel,
+            iterations: 0,
+            ..last
+        });
+    } else {
+        let s = ws.stage(
+            &mut poses,
+            opts.kernel,
+            opts.kernel_annealing,
+            opts,
+            budget,
+            &mut report,
+        )?;
+        report.reason = s.reason;
+        report.converged = s.reason.converged();
+        report.stages.push(s);
     }
     for (v, p) in graph.vertices.iter_mut().zip(&poses) {
         v.pose = *p;
     }
-    let (chi, c) = costs(graph, &poses, opts, opts.kernel_width);
+    let (chi, c) = costs(graph, &poses, opts.kernel, opts.kernel_width);
     report.final_chi2 = chi;
     report.final_robust_cost = c;
     report.elapsed_s = start.elapsed().as_secs_f64();
@@ -791,7 +1275,7 @@ pub fn dense_gauss_newton_step(
         graph,
         &st,
         &graph.poses(),
-        opts,
+        opts.kernel,
         opts.kernel_width,
         &mut h,
         &mut b,
@@ -807,4 +1291,22 @@ pub fn dense_gauss_newton_step(
     let mut rhs = faer::Mat::<f64>::from_fn(n, 1, |i, _| -b[i]);
     llt.solve_in_place(rhs.as_mut());
     Ok((0..n).map(|i| rhs[(i, 0)]).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chi2_quantiles_match_the_tables() {
+        // χ²(3): 95 % 7.815, 99 % 11.345, 99.9 % 16.266.
+        for (p, x) in [(0.05, 7.815), (0.01, 11.345), (0.001, 16.266)] {
+            let q = chi2_3dof_quantile(p);
+            assert!((q - x).abs() < 2e-3, "{p}: {q} vs {x}");
+        }
+        assert!((chi2_3dof_survival(0.0) - 1.0).abs() < 1e-12);
+        // Far in the tail it stays monotone and positive.
+        assert!(chi2_3dof_quantile(1e-8) > chi2_3dof_quantile(1e-6));
+        assert!(chi2_3dof_survival(200.0) > 0.0);
+    }
 }
