@@ -106,8 +106,10 @@ enum Command {
 
 #[derive(Subcommand)]
 enum PosegraphCommand {
-    /// Read VERTEX_SE2/EDGE_SE2, optimise (LM, robust kernel), write the result; print
-    /// initial_chi2, final_chi2 and iterations (chi2 = sum of e'Ωe, as g2o).
+    /// Read VERTEX_SE2/EDGE_SE2 (or TORO's VERTEX2/EDGE2; vertices may be missing), build the
+    /// initial guess, optimise (LM, DCS after the least-squares solution), write the result;
+    /// print initial_chi2, final_chi2, iterations, converged and the reason for stopping
+    /// (chi2 = sum of e'Ωe, as g2o).
     Optimize {
         input: PathBuf,
         output: PathBuf,
@@ -117,10 +119,41 @@ enum PosegraphCommand {
         /// Gauss-Newton instead of Levenberg-Marquardt
         #[arg(long)]
         gauss_newton: bool,
-        /// No robust kernel (plain least squares, as g2o without -robustKernel)
-        #[arg(long)]
+        /// No robust kernel (plain least squares, as g2o without -robustKernel); same as
+        /// --kernel none
+        #[arg(long, conflicts_with = "kernel")]
         no_kernel: bool,
+        /// Robust kernel: none, huber, cauchy, dcs (default dcs)
+        #[arg(long, value_parser = parse_kernel)]
+        kernel: Option<egoradar_optimiser::RobustKernel>,
+        /// Kernel width: Φ for dcs (default 10), δ for huber and cauchy (against √χ²)
+        #[arg(long)]
+        kernel_width: Option<f64>,
+        /// Apply the kernel from the first iteration instead of after the least-squares
+        /// solution (can freeze a poor initial guess)
+        #[arg(long)]
+        kernel_from_start: bool,
+        /// Initial guess: none (the file's poses; missing vertices by spanning tree),
+        /// spanning-tree, chordal
+        #[arg(long, default_value = "chordal")]
+        init: egoradar_optimiser::InitMethod,
+        /// Iterations over the whole solve (default 100)
+        #[arg(long)]
+        max_iterations: Option<usize>,
     },
+}
+
+fn parse_kernel(s: &str) -> Result<egoradar_optimiser::RobustKernel, String> {
+    use egoradar_optimiser::RobustKernel;
+    match s {
+        "none" => Ok(RobustKernel::None),
+        "huber" => Ok(RobustKernel::Huber),
+        "cauchy" => Ok(RobustKernel::Cauchy),
+        "dcs" => Ok(RobustKernel::Dcs),
+        other => Err(format!(
+            "unknown kernel `{other}` (none, huber, cauchy, dcs)"
+        )),
+    }
 }
 
 #[derive(Subcommand)]
@@ -210,8 +243,27 @@ fn run(cli: Cli) -> Result<()> {
                     json,
                     gauss_newton,
                     no_kernel,
+                    kernel,
+                    kernel_width,
+                    kernel_from_start,
+                    init,
+                    max_iterations,
                 },
-        } => posegraph_cmd::optimize(&input, &output, json, gauss_newton, no_kernel),
+        } => posegraph_cmd::optimize(&posegraph_cmd::OptimizeArgs {
+            input,
+            output,
+            json,
+            gauss_newton,
+            kernel: if no_kernel {
+                Some(egoradar_optimiser::RobustKernel::None)
+            } else {
+                kernel
+            },
+            kernel_width,
+            kernel_from_start,
+            init,
+            max_iterations,
+        }),
         Command::Topics { command } => match command {
             TopicsCommand::List { domain } => topics_cmd::list(domain.as_deref()),
             TopicsCommand::Hz {

@@ -1,7 +1,11 @@
 //! The public 2D pose-graph benchmarks: per graph, χ², time, iterations and stop reason for
 //! the CLI's default (LM, DCS after the least-squares solution, chordal initialisation),
 //! Levenberg–Marquardt and Gauss–Newton without a kernel, each kernel, and each
-//! initialisation; the default is checked against the best χ² any method reaches.
+//! initialisation; the default is checked against the best χ² any method reaches. Times are
+//! initialisation plus solve inside this process (parsing excluded), the quickest of up to 5
+//! runs. Method names: `st` spanning tree, `none` the file's initial guess, `start` the kernel
+//! from the first iteration (the online optimiser's way); without a suffix LM/GN start from
+//! the file's guess and the kernels from chordal initialisation.
 //!
 //! The graphs are not in the repository (their licences are not the project's; see
 //! `data/posegraph/README.md`): `scripts/fetch_posegraph_data.sh` downloads them. Absent graphs
@@ -137,7 +141,7 @@ fn main() {
     println!("graphs from {}", dir.display());
     println!(
         "{:<11} {:<13} {:>14} {:>9} {:>5} {:>5} {:<17} {:>14}",
-        "graph", "method", "chi2", "time_s", "iter", "conv", "reason", "init_chi2"
+        "graph", "method", "chi2", "min_s", "iter", "conv", "reason", "init_chi2"
     );
     let mut summary = Vec::new();
     for name in GRAPHS {
@@ -161,11 +165,25 @@ fn main() {
         };
         let mut results = Vec::new();
         for m in &methods {
-            let mut g = parsed.graph.clone();
-            let t = Instant::now();
-            let init = initialise(&mut g, m.init, &parsed.missing);
-            let r = optimise(&mut g, &m.opts);
-            let secs = t.elapsed().as_secs_f64();
+            // The quickest of up to 5 runs (while they take under 2 s together): the machines
+            // are shared, and a solve is deterministic, so only the time varies.
+            let mut secs = f64::INFINITY;
+            let mut total = 0.0;
+            let mut outcome = None;
+            for _ in 0..5 {
+                let mut g = parsed.graph.clone();
+                let t = Instant::now();
+                let init = initialise(&mut g, m.init, &parsed.missing);
+                let r = optimise(&mut g, &m.opts);
+                let s = t.elapsed().as_secs_f64();
+                secs = secs.min(s);
+                total += s;
+                outcome = Some((init, r));
+                if total > 2.0 {
+                    break;
+                }
+            }
+            let Some((init, r)) = outcome else { continue };
             match r {
                 Ok(r) => {
                     println!(
