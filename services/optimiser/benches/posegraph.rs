@@ -36,10 +36,11 @@ fn bench_posegraph() {
         s.odometry_edges,
         s.loop_edges
     );
-    // (name, algorithm, kernel, threads, quantile the DCS annealing starts from)
+    // (name, algorithm, kernel, threads, quantile the DCS annealing starts from); the kernel
+    // from the first iteration (`SolverOptions::default()`), as the online optimiser runs it.
     for (name, algorithm, kernel, threads, quantile) in [
         (
-            "LM + DCS (CLI default)      ",
+            "LM + DCS                    ",
             Algorithm::LevenbergMarquardt,
             RobustKernel::Dcs,
             1,
@@ -87,13 +88,24 @@ fn bench_posegraph() {
             1,
             0.5,
         ),
+        (
+            "LM + DCS after LS (CLI)     ",
+            Algorithm::LevenbergMarquardt,
+            RobustKernel::Dcs,
+            1,
+            0.5,
+        ),
     ] {
-        let opts = SolverOptions {
-            algorithm,
-            kernel,
-            threads,
-            kernel_annealing_quantile: quantile,
-            ..SolverOptions::default()
+        let opts = if name.starts_with("LM + DCS after") {
+            SolverOptions::batch()
+        } else {
+            SolverOptions {
+                algorithm,
+                kernel,
+                threads,
+                kernel_annealing_quantile: quantile,
+                ..SolverOptions::default()
+            }
         };
         let mut times = Vec::new();
         let mut last = None;

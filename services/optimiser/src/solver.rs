@@ -914,6 +914,12 @@ impl Workspace<'_> {
                     // The model's decrease for the full step: −2bᵀΔx − ΔxᵀHΔx = −bᵀΔx.
                     let predicted: f64 =
                         -self.dx.iter().zip(&self.b).map(|(d, g)| d * g).sum::<f64>();
+                    if pending_check.take().is_some() && predicted <= opts.relative_tolerance * cost
+                    {
+                        // The last step gained little, and the model here promises no more.
+                        reason = StopReason::RelativeDecrease;
+                        break;
+                    }
                     // Backtrack along the GN direction when the full step raises the cost (a
                     // redescending kernel far from the solution): costs only, no refactoring.
                     let mut found = None;
@@ -1097,13 +1103,16 @@ impl Workspace<'_> {
                 None
             };
             if let Some(r) = met {
-                if undamped {
+                if undamped
+                    && (r == StopReason::SmallStep || algorithm == Algorithm::LevenbergMarquardt)
+                {
                     reason = r;
                     break;
                 }
-                // A damped LM step: confirm at the next linearisation. (A shortened GN
-                // step just goes on.)
-                if algorithm == Algorithm::LevenbergMarquardt {
+                // A small decrease says little on its own (a slow stretch of a curved valley,
+                // or LM's damping): confirm at the next linearisation that the undamped model
+                // promises no more. (A shortened GN step just goes on.)
+                if undamped || algorithm == Algorithm::LevenbergMarquardt {
                     pending_check = Some(r);
                 }
             }
