@@ -12,9 +12,11 @@ use egoradar_node::{
 use egoradar_optimiser::{revisit_precision_recall, LoopDetectorConfig};
 use egoradar_recorder::Journal;
 use egoradar_types::frames::TumPose;
-use egoradar_types::msg::{GroundTruthPose, PoseStamped, TrajectoryHeader, FRAME_MAP};
+use egoradar_types::msg::{
+    GroundTruthPose, PoseStamped, TrajectoryHeader, FLAG_INVALID, FRAME_MAP,
+};
 use egoradar_types::topics::{Descriptor, GroundTruth, LoopClosures, Trajectory};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 pub struct Settings {
     options: EvalOptions,
@@ -103,6 +105,9 @@ struct RunSoFar {
     // (optimiser, after loop closure) are kept apart.
     odom: BTreeMap<u64, TumPose>,
     map: BTreeMap<u64, TumPose>,
+    /// Stamps of the `odom` poses whose step the matcher flagged invalid (by stamp, so a
+    /// restart's republished pose is counted once).
+    odom_invalid: BTreeSet<u64>,
     loop_closures: u64,
     descriptors: BTreeMap<u64, Vec<f32>>,
     journal: Journal,
@@ -119,6 +124,7 @@ impl RunSoFar {
             gt: BTreeMap::new(),
             odom: BTreeMap::new(),
             map: BTreeMap::new(),
+            odom_invalid: BTreeSet::new(),
             loop_closures: 0,
             descriptors: BTreeMap::new(),
             journal,
@@ -169,6 +175,10 @@ impl RunSoFar {
         let est = if h.frame == FRAME_MAP {
             &mut self.map
         } else {
+            // The matcher publishes one pose per message, flagged as its step was.
+            if h.stream.flags & FLAG_INVALID != 0 {
+                self.odom_invalid.extend(poses.iter().map(|p| p.stamp_ns));
+            }
             &mut self.odom
         };
         for p in poses {
@@ -245,6 +255,7 @@ fn evaluate(ctx: &ProcessContext, settings: Settings, run: RunSoFar) -> Result<(
         gt,
         odom,
         map,
+        odom_invalid,
         loop_closures,
         descriptors,
         ..
@@ -274,6 +285,7 @@ fn evaluate(ctx: &ProcessContext, settings: Settings, run: RunSoFar) -> Result<(
     });
     let report = write_report(&ctx.run_dir, &evaluation, &title)?;
     let mut json = serde_json::to_value(&evaluation.metrics)?;
+    add_relative_metrics(&mut json, &evaluation.metrics, odom.len(), &odom_invalid);
     if let Some(score) = score_descriptors(&gt, &descriptors, &settings.revisit)? {
         tracing::info!("descriptor against ground truth: {score}");
         json["descriptor_revisit"] = score;
@@ -308,6 +320,27 @@ fn evaluate(ctx: &ProcessContext, settings: Settings, run: RunSoFar) -> Result<(
         report.metrics_json.display()
     );
     Ok(())
+}
+
+/// What the scenario table compares: the mean ATE as a percentage of the distance travelled
+/// (the ground truth's path length), and the odometry's steps and the share flagged invalid
+/// (every `odom` pose after the first is a step).
+fn add_relative_metrics(
+    json: &mut serde_json::Value,
+    m: &egoradar_eval::Metrics,
+    odom_poses: usize,
+    invalid: &BTreeSet<u64>,
+) {
+    if m.path_length_m > 0.0 {
+        json["ate_mean_pct_of_distance"] = (100.0 * m.ate_mean_m / m.path_length_m).into();
+        json["ate_max_pct_of_distance"] = (100.0 * m.ate_max_m / m.path_length_m).into();
+    }
+    let steps = odom_poses.saturating_sub(1);
+    json["odometry_steps"] = steps.into();
+    json["odometry_invalid_steps"] = invalid.len().into();
+    if steps > 0 {
+        json["odometry_invalid_pct"] = (100.0 * invalid.len() as f64 / steps as f64).into();
+    }
 }
 
 /// The descriptors of the frames that have a ground-truth pose, scored as revisit detectors;
@@ -349,4 +382,68 @@ fn score_descriptors(
     json["frames_scored"] = descs.len().into();
     json["frame_stride"] = stride.into();
     Ok(Some(json))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_metrics_are_shares_of_the_distance_and_of_the_steps() {
+        let m = egoradar_eval::Metrics {
+            path_length_m: 20.0,
+            ate_mean_m: 0.05,
+            ate_max_m: 0.2,
+            ..Default::default()
+        };
+        let mut json = serde_json::json!({});
+        let invalid: BTreeSet<u64> = [5, 9].into_iter().collect();
+        add_relative_metrics(&mut json, &m, 201, &invalid);
+        assert!((json["ate_mean_pct_of_distance"].as_f64().unwrap() - 0.25).abs() < 1e-12);
+        assert!((json["ate_max_pct_of_distance"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(json["odometry_steps"], 200);
+        assert_eq!(json["odometry_invalid_steps"], 2);
+        assert!((json["odometry_invalid_pct"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+        // No distance, no percentage; no odometry, no share.
+        let mut empty = serde_json::json!({});
+        add_relative_metrics(
+            &mut empty,
+            &egoradar_eval::Metrics::default(),
+            0,
+            &BTreeSet::new(),
+        );
+        assert!(empty.get("ate_mean_pct_of_distance").is_none());
+        assert!(empty.get("odometry_invalid_pct").is_none());
+        assert_eq!(empty["odometry_steps"], 0);
+    }
+
+    #[test]
+    fn invalid_steps_are_counted_once_per_stamp_from_the_odom_trajectory() {
+        let dir = tempfile::tempdir().unwrap();
+        let (journal, _) = Journal::open(&dir.path().join("e.journal")).unwrap();
+        let mut run = RunSoFar {
+            gt: BTreeMap::new(),
+            odom: BTreeMap::new(),
+            map: BTreeMap::new(),
+            odom_invalid: BTreeSet::new(),
+            loop_closures: 0,
+            descriptors: BTreeMap::new(),
+            journal,
+        };
+        let pose = |stamp_ns| PoseStamped {
+            stamp_ns,
+            ..PoseStamped::default()
+        };
+        let mut h = TrajectoryHeader::default();
+        run.take_trajectory(&h, &[pose(1)]);
+        h.stream.flags = FLAG_INVALID;
+        run.take_trajectory(&h, &[pose(2)]);
+        // A restarted matcher republishes its last pose: still one invalid step.
+        run.take_trajectory(&h, &[pose(2)]);
+        // Loop-closed `map` poses are not odometry steps.
+        h.frame = FRAME_MAP;
+        run.take_trajectory(&h, &[pose(3)]);
+        assert_eq!(run.odom.len(), 2);
+        assert_eq!(run.odom_invalid.into_iter().collect::<Vec<_>>(), [2]);
+    }
 }

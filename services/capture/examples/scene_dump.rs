@@ -3,6 +3,7 @@
 //! `ground_truth.tum`.
 //!
 //! `cargo run -p egoradar-capture --example scene_dump -- <pillars|warehouse> [speed_kmh|flight] <out_dir>`
+//! `cargo run -p egoradar-capture --example scene_dump -- scenario <layout> <path> <seed> <out_dir> [radar]`
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -13,7 +14,20 @@ use egoradar_types::frames::format_tum;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: scene_dump <pillars|warehouse> [speed_kmh|flight] <out_dir>";
+    let usage = "usage: scene_dump <pillars|warehouse> [speed_kmh|flight] <out_dir>\n       \
+                 scene_dump scenario <layout> <path> <seed> <out_dir> [radar]";
+    if args.first().map(String::as_str) == Some("scenario") {
+        let [_, layout, path, seed, out, rest @ ..] = args.as_slice() else {
+            return Err(usage.into());
+        };
+        let text = format!(
+            "scene = \"scenario\"\nlayout = \"{layout}\"\npath = \"{path}\"\nseed = {seed}\n"
+        );
+        let cfg: SimulationConfig = toml::from_str(&text)?;
+        let preset = rest.first().map_or("wheelchair-79g", String::as_str);
+        let sim = Simulator::new(RadarConfig::preset(preset)?, &cfg)?;
+        return dump(&sim, &PathBuf::from(out));
+    }
     let (scene, param, out) = match args.as_slice() {
         [scene, out] => (scene.as_str(), None, out),
         [scene, param, out] => (scene.as_str(), Some(param.parse::<f64>()?), out),
@@ -31,8 +45,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         _ => return Err(usage.into()),
     };
     let sim = Simulator::new(RadarConfig::preset(preset)?, &cfg)?;
-    let dir = PathBuf::from(out);
-    std::fs::create_dir_all(&dir)?;
+    dump(&sim, &PathBuf::from(out))
+}
+
+fn dump(sim: &Simulator, dir: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+    std::fs::create_dir_all(dir)?;
     let mut csv = String::from("x,y,z,rcs_m2\n");
     for s in sim.scatterers() {
         let [x, y, z] = s.position;

@@ -8,6 +8,8 @@
 //!   method.
 //! * [`trajectory`]: [`Trajectory`] with [`Stationary`], [`StraightLine`], [`WaypointPath`].
 //! * [`scenes`]: the `pillars` corridor (seed 000) and the `warehouse` flights (seed 001).
+//! * [`scenario`]: the scenario suite (`scene = "scenario"`): sparse, dense, corridor and
+//!   ghost layouts around straight, S-curve, loop and figure-eight paths, a room per seed.
 //!
 //! * [`ti_cfg`]: TI mmWave SDK `.cfg` files into a [`RadarConfig`].
 //! * [`dca1000`]: DCA1000 raw `.bin` captures (xWR14xx/16xx/18xx layouts), reader and writer.
@@ -24,6 +26,7 @@ pub mod dca1000;
 pub mod dca1000_export;
 pub mod dca1000_udp;
 pub mod phasor;
+pub mod scenario;
 pub mod scene;
 pub mod scenes;
 pub mod signal;
@@ -39,6 +42,7 @@ use egoradar_types::config::{ConfigError, RadarConfig};
 use egoradar_types::frames::TumPose;
 use egoradar_types::msg::{ComplexI16, GroundTruthPose};
 
+pub use scenario::{Layout, PathShape, Scenario, ScenarioSpec};
 pub use scene::{Floor, PathKind, Scatterer, Scene, Wall};
 pub use signal::{FrameStats, RenderOptions};
 pub use trajectory::{BodyVelocity, Stationary, StraightLine, Trajectory, WaypointPath};
@@ -67,12 +71,15 @@ impl SimError {
     }
 }
 
-/// Which seed scene to simulate.
+/// Which scene to simulate: a seed scene, or one of the scenario suite.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SceneKind {
     Pillars,
     Warehouse,
+    /// The scenario suite ([`scenario`]): `layout`, `path`, `speed_kmh`, `distance_m`,
+    /// `corner_radius_m`; the room and the path follow `seed`.
+    Scenario,
 }
 
 fn default_true() -> bool {
@@ -84,17 +91,32 @@ fn default_true() -> bool {
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimulationConfig {
-    /// `"pillars"` or `"warehouse"`.
+    /// `"pillars"`, `"warehouse"` or `"scenario"`.
     pub scene: SceneKind,
-    /// Pillars: wheelchair speed, km/h (default 1).
+    /// Pillars: wheelchair speed, km/h (default 1). Scenario: platform speed (default 3).
     #[serde(default)]
     pub speed_kmh: Option<f64>,
-    /// Pillars: length of the straight drive, m (default 10).
+    /// Pillars: length of the straight drive, m (default 10). Scenario: path length (default
+    /// 12 m straight and S-curve, 30 m loop, 20 m figure eight).
     #[serde(default)]
     pub distance_m: Option<f64>,
     /// Warehouse: flight 1, 2 or 3 (default 1).
     #[serde(default)]
     pub flight: Option<u32>,
+    /// Scenario: `sparse`, `dense` (default), `corridor` or `ghosts`.
+    #[serde(default)]
+    pub layout: Option<scenario::Layout>,
+    /// Scenario: `straight` (default), `s_curve`, `loop` or `figure_eight`.
+    #[serde(default)]
+    pub path: Option<scenario::PathShape>,
+    /// Scenario: radius of the path's corners, m (default 1; none on a straight path). The
+    /// fastest turn is `speed / corner_radius`.
+    #[serde(default)]
+    pub corner_radius_m: Option<f64>,
+    /// Any scene: the radar's height above the floor, m, instead of the preset's mount height
+    /// (e.g. an IWR1443 on a ground platform at 0.5 m instead of a drone at 1.5 m).
+    #[serde(default)]
+    pub mount_height_m: Option<f64>,
     #[serde(default = "default_true")]
     pub ghosts: bool,
     #[serde(default = "default_true")]
@@ -114,6 +136,10 @@ impl SimulationConfig {
             speed_kmh: Some(speed_kmh),
             distance_m: None,
             flight: None,
+            layout: None,
+            path: None,
+            corner_radius_m: None,
+            mount_height_m: None,
             ghosts: true,
             noise: true,
             seed: 0,
@@ -128,9 +154,31 @@ impl SimulationConfig {
             flight: Some(flight),
             speed_kmh: None,
             distance_m: None,
+            layout: None,
+            path: None,
+            corner_radius_m: None,
+            mount_height_m: None,
             ghosts: true,
             noise: true,
             seed: 0,
+            max_frames: None,
+        }
+    }
+
+    /// A scenario of the suite with its default speed, length and corners.
+    pub fn scenario(layout: scenario::Layout, path: scenario::PathShape, seed: u64) -> Self {
+        Self {
+            scene: SceneKind::Scenario,
+            speed_kmh: None,
+            distance_m: None,
+            flight: None,
+            layout: Some(layout),
+            path: Some(path),
+            corner_radius_m: None,
+            mount_height_m: None,
+            ghosts: true,
+            noise: true,
+            seed,
             max_frames: None,
         }
     }
@@ -142,6 +190,8 @@ pub const DEFAULT_SPEED_KMH: f64 = 1.0;
 pub const DEFAULT_DISTANCE_M: f64 = 10.0;
 /// Longest wheelchair drive accepted, m.
 pub const MAX_DISTANCE_M: f64 = 1000.0;
+/// Scatterers a scenario's radar must see in its first frame.
+pub const MIN_VISIBLE_SCENARIO: usize = 3;
 
 /// A radar, a scene and a trajectory: renders frames and gives ground truth.
 #[derive(Debug)]
@@ -158,9 +208,32 @@ impl Simulator {
     /// A seed scenario. Refuses bad values naming the field: a speed above the radar's
     /// unambiguous velocity, an unknown flight, a negative or NaN distance, options of the
     /// other scene, a scene of which the radar sees nothing at the start.
-    pub fn new(radar: RadarConfig, sim: &SimulationConfig) -> Result<Self, SimError> {
+    pub fn new(mut radar: RadarConfig, sim: &SimulationConfig) -> Result<Self, SimError> {
+        if let Some(h) = sim.mount_height_m {
+            if !(h.is_finite() && (0.05..=10.0).contains(&h)) {
+                return Err(SimError::invalid(
+                    "mount_height_m",
+                    format!("the radar must be 0.05 to 10 m above the floor, got {h}"),
+                ));
+            }
+            radar.mount.height_m = h;
+        }
         // Fail early on a radar the signal model refuses.
         SignalModel::new(&radar)?;
+        if sim.scene != SceneKind::Scenario {
+            for (field, given) in [
+                ("layout", sim.layout.is_some()),
+                ("path", sim.path.is_some()),
+                ("corner_radius_m", sim.corner_radius_m.is_some()),
+            ] {
+                if given {
+                    return Err(SimError::invalid(
+                        field,
+                        "only scene = \"scenario\" has layouts, paths and corner radii",
+                    ));
+                }
+            }
+        }
         let sim_kind = sim.scene;
         let rate = radar.frame_rate_hz;
         let options = RenderOptions {
@@ -238,6 +311,41 @@ impl Simulator {
                     "flight",
                 )
             }
+            SceneKind::Scenario => {
+                if sim.flight.is_some() {
+                    return Err(SimError::invalid(
+                        "flight",
+                        "only the warehouse scene has flights",
+                    ));
+                }
+                let shape = sim.path.unwrap_or(scenario::PathShape::Straight);
+                let corner_radius_m = match shape {
+                    scenario::PathShape::Straight => sim.corner_radius_m,
+                    other => sim.corner_radius_m.or(other.default_corner_radius_m()),
+                };
+                let spec = ScenarioSpec {
+                    layout: sim.layout.unwrap_or(scenario::Layout::Dense),
+                    path: shape,
+                    speed_mps: sim
+                        .speed_kmh
+                        .unwrap_or(scenario::DEFAULT_SCENARIO_SPEED_KMH)
+                        / 3.6,
+                    distance_m: sim.distance_m.unwrap_or(shape.default_distance_m()),
+                    corner_radius_m,
+                    radar_height_m: radar.mount.height_m,
+                    seed: sim.seed,
+                };
+                let made = spec.build()?;
+                // The last frame at the end of the path (a loop's back at its start).
+                let frames = (made.path.duration() * rate).round() as usize + 1;
+                (
+                    made.scene,
+                    Box::new(made.path),
+                    frames,
+                    spec.speed_mps,
+                    "speed_kmh",
+                )
+            }
         };
         let v_max = radar.max_velocity_mps();
         if speed > v_max {
@@ -263,11 +371,17 @@ impl Simulator {
         let visible = sim
             .model
             .frame_path_count(&sim.scene, sim.trajectory.as_ref(), 0);
-        if visible == 0 {
+        // A scenario is for odometry: it needs a few things in view, not one.
+        let needed = if sim_kind == SceneKind::Scenario {
+            MIN_VISIBLE_SCENARIO
+        } else {
+            1
+        };
+        if visible < needed {
             return Err(SimError::invalid(
                 "scene",
                 format!(
-                    "the radar sees no scatterer of the {:?} scene at the start (field of view, {:.1} m unambiguous range)",
+                    "the radar sees {visible} scatterers of the {:?} scene at the start, fewer than {needed} (field of view, {:.1} m unambiguous range)",
                     sim_kind,
                     sim.radar.max_unambiguous_range_m()
                 ),

@@ -2,6 +2,7 @@
 //! here (rustfft), independent of the DSP crate.
 
 mod noise_and_adc;
+mod scenario_suite;
 mod scenarios;
 mod signal_model;
 
