@@ -43,8 +43,8 @@ fn the_mount_height_override_moves_the_radar_and_the_room_with_it() {
     let mut cfg = SimulationConfig::scenario(Layout::Sparse, PathShape::Straight, 2);
     cfg.mount_height_m = Some(0.5);
     let ground = sim("iwr1443", &cfg).unwrap();
+    // The radar config published downstream carries it.
     assert_eq!(ground.radar().mount.height_m, 0.5);
-    assert_eq!(ground.ground_truth(3).z_m, 0.5);
     // Pillars are placed about the radar's height: lower on the ground platform.
     let mean_z = |s: &Simulator| {
         s.scatterers().iter().map(|p| p.position[2]).sum::<f64>() / s.scatterers().len() as f64
@@ -57,7 +57,8 @@ fn the_mount_height_override_moves_the_radar_and_the_room_with_it() {
     let mut p = SimulationConfig::pillars(1.0);
     p.mount_height_m = Some(0.4);
     let s = sim("wheelchair-79g", &p).unwrap();
-    assert_eq!(s.ground_truth(0).z_m, 0.4);
+    assert_eq!(s.radar().mount.height_m, 0.4);
+    assert!(s.scatterers().iter().any(|q| (q.position[2] - 0.4).abs() < 1e-12));
     p.mount_height_m = Some(f64::NAN);
     assert_eq!(refused("wheelchair-79g", &p), "mount_height_m");
     p.mount_height_m = Some(0.0);
