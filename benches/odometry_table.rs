@@ -277,7 +277,8 @@ struct Args {
     /// Keep each run directory under this directory instead of deleting it.
     #[arg(long)]
     keep: Option<PathBuf>,
-    /// Also write the table (markdown) to this file.
+    /// Also write the table (markdown) to this file, and each run as it ends to FILE.runs.tsv
+    /// (so a table cut short keeps what it measured).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Extra overrides for every run, e.g. `--set matcher.keyframe.enabled=false`.
@@ -404,6 +405,9 @@ fn main() -> Result<()> {
                     ),
                     Err(e) => eprintln!("[{n}/{total}] {} {method} seed {seed}: {e}", s.name),
                 }
+                if let Some(out) = &args.out {
+                    append_run(out, &s, &method, seed, &outcome);
+                }
                 results
                     .lock()
                     .unwrap()
@@ -438,6 +442,38 @@ fn main() -> Result<()> {
         std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+/// One line per run in `<out>.runs.tsv`: scenario, method, seed, then the figures or the error.
+fn append_run(out: &Path, s: &Scenario, method: &str, seed: u64, outcome: &Outcome) {
+    use std::io::Write;
+    let mut name = out.as_os_str().to_owned();
+    name.push(".runs.tsv");
+    let line = match outcome {
+        Ok(r) => format!(
+            "{}\t{method}\t{seed}\t{:.4}\t{:.4}\t{}\t{}\t{:.3}\t{}\t{:.1}\n",
+            s.name,
+            r.ate_pct,
+            r.yaw_deg,
+            r.rpe_pct_per_m.map_or("nan".into(), |v| format!("{v:.4}")),
+            r.invalid_pct.map_or("nan".into(), |v| format!("{v:.2}")),
+            r.distance_m,
+            r.frames,
+            r.wall_s
+        ),
+        Err(e) => format!(
+            "{}\t{method}\t{seed}\terror\t{}\n",
+            s.name,
+            e.replace(['\t', '\n'], " ")
+        ),
+    };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&name);
+    if let Err(e) = file.and_then(|mut f| f.write_all(line.as_bytes())) {
+        eprintln!("cannot append to {}: {e}", PathBuf::from(name).display());
+    }
 }
 
 fn list_table() -> String {
@@ -626,13 +662,10 @@ fn render_table(
             let frames = col(&|r| Some(r.frames as f64));
             let wall = col(&|r| Some(r.wall_s));
             let verdict = if !errors.is_empty() {
-                let e = errors[0];
-                format!(
-                    "ERROR ({} of {}): {}",
-                    errors.len(),
-                    outs.len(),
-                    e.replace('|', "/").chars().take(120).collect::<String>()
-                )
+                // The end of the message says why (the start is the command's context).
+                let e: Vec<char> = errors[0].replace('|', "/").chars().collect();
+                let tail: String = e[e.len().saturating_sub(110)..].iter().collect();
+                format!("ERROR ({} of {}): …{tail}", errors.len(), outs.len())
             } else if ok.is_empty() {
                 "n/a".into()
             } else {

@@ -58,7 +58,10 @@ fn the_mount_height_override_moves_the_radar_and_the_room_with_it() {
     p.mount_height_m = Some(0.4);
     let s = sim("wheelchair-79g", &p).unwrap();
     assert_eq!(s.radar().mount.height_m, 0.4);
-    assert!(s.scatterers().iter().any(|q| (q.position[2] - 0.4).abs() < 1e-12));
+    assert!(s
+        .scatterers()
+        .iter()
+        .any(|q| (q.position[2] - 0.4).abs() < 1e-12));
     p.mount_height_m = Some(f64::NAN);
     assert_eq!(refused("wheelchair-79g", &p), "mount_height_m");
     p.mount_height_m = Some(0.0);
