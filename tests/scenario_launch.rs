@@ -31,8 +31,8 @@ fn run(method: &str, extra: &[&str]) -> serde_json::Value {
 }
 
 #[test]
-fn one_launch_file_runs_a_scenario_with_icp_and_with_the_grid_search() {
-    for method in ["icp", "grid"] {
+fn one_launch_file_runs_a_scenario_with_each_odometry_method() {
+    for method in ["fused", "icp", "grid"] {
         let m = run(
             method,
             &[
