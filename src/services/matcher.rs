@@ -472,6 +472,10 @@ struct FusedMatching<'a> {
     incomplete: u64,
 }
 
+/// Frames held for their missing topics, at most: twice the 64 messages of history a
+/// restarted tracker or DSP can fill a gap from, so a stall or restart loses nothing.
+const MAX_PENDING_FRAMES: usize = 128;
+
 #[derive(Default)]
 struct PendingFrame {
     tracks: Option<(Vec<Track>, Option<MeasuredTurn>)>,
@@ -575,13 +579,19 @@ impl FusedMatching<'_> {
             // Held until the radar configuration (the mount) arrives.
             return Ok(());
         }
-        while let Some(entry) = self.pending.first_entry() {
+        loop {
+            // A topic that delivers nothing (its publisher gone for good) must not hold every
+            // frame back: past the backlog the oldest is matched with what it has.
+            let backlog = self.pending.len() > MAX_PENDING_FRAMES;
+            let Some(entry) = self.pending.first_entry() else {
+                break;
+            };
             let stamp = *entry.key();
             // Every topic has delivered this frame or a later one.
             let passed = self.newest[..topics]
                 .iter()
                 .all(|n| n.is_some_and(|n| n >= stamp));
-            if !(all || entry.get().complete(grid) || passed) {
+            if !(all || backlog || entry.get().complete(grid) || passed) {
                 break;
             }
             let frame = entry.remove();

@@ -187,8 +187,9 @@ mod tests {
         let mut pts = scene([1.1, -0.3]);
         pts[7].radial_velocity_mps += 3.0; // a walker
         let (v, cov) = doppler_velocity(&pts, &DopplerConfig::default()).unwrap();
+        // Huber keeps a sliver of the walker's pull (least squares would be 0.2 m/s off).
         assert!(
-            (v[0] - 1.1).abs() < 1e-3 && (v[1] + 0.3).abs() < 1e-3,
+            (v[0] - 1.1).abs() < 5e-3 && (v[1] + 0.3).abs() < 5e-3,
             "{v}"
         );
         assert!(cov[(0, 0)] > 0.0 && cov[(1, 1)] > 0.0);

@@ -489,6 +489,156 @@ fn information_mean(a: &Measured, b: &Measured, gate: f64) -> Option<Measured> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use egoradar_types::msg::TRACK_CONFIRMED;
+
+    /// A platform driving at `v` m/s and turning at `w` rad/s past 14 static pillars: frame
+    /// `k`'s confirmed tracks (base_link) and detections (radar at the origin, Doppler of each).
+    fn frame_inputs(k: u32, v: f64, w: f64, dt: f64) -> (Vec<Track>, Vec<Detection>) {
+        // The pose after k steps along the arc.
+        let mut pose = Se2::IDENTITY;
+        for _ in 0..k {
+            pose = pose.compose(&arc_step(v, w, dt));
+        }
+        let inv = pose.inverse();
+        let mut tracks = Vec::new();
+        let mut detections = Vec::new();
+        for i in 0..14 {
+            let world = [2.0 + 1.3 * i as f64, if i % 2 == 0 { 1.6 } else { -1.9 }];
+            let p = inv.transform_point(world);
+            let (range, az) = (p[0].hypot(p[1]), p[1].atan2(p[0]));
+            let mut cov = [0.0f32; 16];
+            (cov[0], cov[5], cov[10], cov[15]) = (1e-4, 1e-4, 1e-2, 1e-2);
+            tracks.push(Track {
+                id: i,
+                state: TRACK_CONFIRMED,
+                hits: 10,
+                x_m: p[0] as f32,
+                y_m: p[1] as f32,
+                covariance: cov,
+                ..Track::default()
+            });
+            // A static point's range rate seen from a radar moving at (v, 0) and turning.
+            let vel = [-v + w * p[1], -w * p[0]];
+            detections.push(Detection {
+                range_m: range as f32,
+                azimuth_rad: az as f32,
+                radial_velocity_mps: ((vel[0] * p[0] + vel[1] * p[1]) / range) as f32,
+                x_m: p[0] as f32,
+                y_m: p[1] as f32,
+                ..Detection::default()
+            });
+        }
+        (tracks, detections)
+    }
+
+    /// The step of `dt` seconds along an arc at speed `v` and yaw rate `w`.
+    fn arc_step(v: f64, w: f64, dt: f64) -> Se2 {
+        let th = w * dt;
+        Se2::new(v / w * th.sin(), v / w * (1.0 - th.cos()), th)
+    }
+
+    #[test]
+    fn a_turning_drive_past_pillars_is_measured_by_icp_and_without_tracks_by_doppler_and_turn() {
+        let (v, w, dt) = (1.0, 0.5, 0.1);
+        let cfg = FusedConfig {
+            grid_search: false,
+            ..FusedConfig::default()
+        };
+        let mut fused = FusedOdometry::new(cfg, Se2::IDENTITY).unwrap();
+        let truth = arc_step(v, w, dt);
+        for k in 0..12u32 {
+            let (tracks, detections) = frame_inputs(k, v, w, dt);
+            let stamp = k as u64 * 100_000_000;
+            // From frame 8 on the tracker has lost every track: Doppler and its turn remain.
+            let tracks = if k >= 8 { Vec::new() } else { tracks };
+            let turn = (k > 0).then(|| MeasuredTurn {
+                since_stamp_ns: stamp - 100_000_000,
+                yaw_rad: w * dt,
+            });
+            let out = fused
+                .process(&FusedFrame {
+                    stamp_ns: stamp,
+                    tracks: &tracks,
+                    turn,
+                    detections: &detections,
+                    map: None,
+                    keypoints: &[],
+                })
+                .unwrap();
+            let Some(out) = out else {
+                assert_eq!(k, 0, "only the first frame has no step");
+                continue;
+            };
+            let s = out.odometry.step;
+            assert_eq!(out.odometry.flags & FLAG_INVALID, 0, "frame {k}: measured");
+            assert!(
+                (s.dx_m - truth.x).abs() < 2e-3
+                    && (s.dy_m - truth.y).abs() < 2e-3
+                    && (s.dyaw_rad - truth.yaw).abs() < 1e-3,
+                "frame {k}: {s:?} against {truth:?}"
+            );
+            let expected = if k >= 8 {
+                StepSources {
+                    prediction: true,
+                    ..StepSources::default()
+                }
+            } else {
+                StepSources {
+                    icp: true,
+                    ..StepSources::default()
+                }
+            };
+            assert_eq!(out.sources, expected, "frame {k}");
+        }
+        let c = fused.counts();
+        assert_eq!((c.icp, c.prediction, c.fallback), (7, 4, 0), "{c:?}");
+    }
+
+    #[test]
+    fn nothing_measured_is_the_flagged_fallback_and_bad_settings_are_refused() {
+        let mut fused = FusedOdometry::new(FusedConfig::default(), Se2::IDENTITY).unwrap();
+        for k in 0..3u64 {
+            let out = fused
+                .process(&FusedFrame {
+                    stamp_ns: k * 100_000_000,
+                    tracks: &[],
+                    turn: None,
+                    detections: &[],
+                    map: None,
+                    keypoints: &[],
+                })
+                .unwrap();
+            if let Some(o) = out {
+                assert_ne!(o.odometry.flags & FLAG_INVALID, 0);
+            }
+        }
+        assert_eq!(fused.counts().fallback, 2);
+        let late = fused.process(&FusedFrame {
+            stamp_ns: 1,
+            tracks: &[],
+            turn: None,
+            detections: &[],
+            map: None,
+            keypoints: &[],
+        });
+        assert!(matches!(late, Err(FusedError::TimeWentBackwards { .. })));
+        for bad in [
+            FusedConfig {
+                max_prior_disagreement_sigma: 0.0,
+                ..FusedConfig::default()
+            },
+            FusedConfig {
+                grid_covariance_scale: f64::NAN,
+                ..FusedConfig::default()
+            },
+            FusedConfig {
+                icp_turn_sigma_fraction: -1.0,
+                ..FusedConfig::default()
+            },
+        ] {
+            assert!(FusedOdometry::new(bad, Se2::IDENTITY).is_err());
+        }
+    }
 
     fn m(x: f64, y: f64, yaw: f64, var: [f64; 3]) -> Measured {
         Measured {
