@@ -121,11 +121,12 @@ pub fn export(args: &ExportArgs) -> Result<()> {
                 .collect::<String>()
         );
     }
-    // The DCA1000 twin of the launch file's pipeline: seed 000's tracker + ICP, or seed 001's.
-    let dca_launch = if launch.processes.iter().any(|p| p.service == "tracker") {
-        "launch/dca1000-file-icp.toml"
-    } else {
+    // The DCA1000 twin of the launch file's pipeline: seed 001's with loop closure, or seed
+    // 000's without (both run the tracker and the fused odometry by default).
+    let dca_launch = if launch.processes.iter().any(|p| p.service == "optimiser") {
         "launch/dca1000-file.toml"
+    } else {
+        "launch/dca1000-file-icp.toml"
     };
     println!("run it with:");
     println!(
