@@ -19,7 +19,7 @@ use egoradar_capture::ti_cfg::{load_cfg, CfgOptions, Device};
 use egoradar_capture::{SimulationConfig, Simulator};
 use egoradar_node::{Checkpoint, Counters, HealthReporter, Pacing, ProcessContext, TopicPublisher};
 use egoradar_types::frames::{TumFile, TumPose};
-use egoradar_types::msg::{CubeHeader, StreamHeader};
+use egoradar_types::msg::{CubeHeader, GroundTruthPose, StreamHeader};
 use egoradar_types::topics::{Cube, GroundTruth, RadarConfigTopic};
 use egoradar_types::RadarConfig;
 use iceoryx2::prelude::*;
@@ -532,6 +532,39 @@ fn publish_config(
 }
 
 /// The cube header of a frame shaped by `radar`.
+/// Publish one frame's ground truth and append it to `groundtruth.tum`, which is opened at
+/// the first pose (appended to after a restart, `resumed`).
+pub(super) fn publish_ground_truth(
+    topic: &mut TopicPublisher<GroundTruth>,
+    file: &mut Option<TumFile>,
+    ctx: &ProcessContext,
+    resumed: bool,
+    gt: GroundTruthPose,
+) -> Result<()> {
+    topic.publish_with(gt.stamp_ns, 1, |_, out| {
+        out[0] = gt;
+        Ok(())
+    })?;
+    let file = match file {
+        Some(f) => f,
+        None => {
+            let path = ctx.run_dir.join("groundtruth.tum");
+            file.insert(
+                TumFile::open(&path, "odom", resumed)
+                    .with_context(|| format!("opening {}", path.display()))?,
+            )
+        }
+    };
+    file.write(&TumPose {
+        stamp_ns: gt.stamp_ns,
+        x: gt.x_m,
+        y: gt.y_m,
+        z: gt.z_m,
+        yaw: gt.yaw_rad,
+    })?;
+    Ok(())
+}
+
 fn cube_header(radar: &RadarConfig, stream: StreamHeader, sample_format: u32) -> CubeHeader {
     CubeHeader {
         stream,
@@ -651,26 +684,7 @@ fn publish_frames(
         match next {
             Next::Frame(f) => {
                 if let Some(gt) = source.ground_truth(f.index) {
-                    ground_truth.publish_with(gt.stamp_ns, 1, |_, out| {
-                        out[0] = gt;
-                        Ok(())
-                    })?;
-                    if gt_file.is_none() {
-                        let path = ctx.run_dir.join("groundtruth.tum");
-                        gt_file = Some(
-                            TumFile::open(&path, "odom", resumed)
-                                .with_context(|| format!("opening {}", path.display()))?,
-                        );
-                    }
-                    if let Some(file) = gt_file.as_mut() {
-                        file.write(&TumPose {
-                            stamp_ns: gt.stamp_ns,
-                            x: gt.x_m,
-                            y: gt.y_m,
-                            z: gt.z_m,
-                            yaw: gt.yaw_rad,
-                        })?;
-                    }
+                    publish_ground_truth(&mut ground_truth, &mut gt_file, ctx, resumed, gt)?;
                 }
                 checkpoint.save(&CaptureCheckpoint {
                     next_frame: f.index + 1,

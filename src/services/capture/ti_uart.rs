@@ -6,14 +6,16 @@
 //! one it published; a serial stream goes on with what the board sends.
 
 use super::CfgKeys;
-use super::{live_pacing, load_radar, publish_config, read_ground_truth, seconds};
+use super::{
+    live_pacing, load_radar, publish_config, publish_ground_truth, read_ground_truth, seconds,
+};
 use anyhow::{bail, Context, Result};
 use egoradar_capture::source::pose_of_frame;
 use egoradar_capture::ti_cfg::load_cfg;
 use egoradar_capture::ti_uart::source::{SerialConfig, TiNext, TiUartSource};
 use egoradar_capture::ti_uart::{to_detection, Bins, DecoderConfig};
 use egoradar_node::{Checkpoint, Counters, HealthReporter, ProcessContext, TopicPublisher};
-use egoradar_types::frames::{TumFile, TumPose};
+use egoradar_types::frames::TumPose;
 use egoradar_types::topics::{Detections, GroundTruth};
 use egoradar_types::RadarConfig;
 use std::path::PathBuf;
@@ -275,26 +277,7 @@ pub fn run_ti_uart(settings: TiUartSettings) -> Result<()> {
                 })?;
                 let gt = pose_of_frame(settings.ground_truth.as_deref(), meta.index, meta.stamp_ns);
                 if let Some(gt) = gt {
-                    ground_truth.publish_with(gt.stamp_ns, 1, |_, out| {
-                        out[0] = gt;
-                        Ok(())
-                    })?;
-                    if gt_file.is_none() {
-                        let path = ctx.run_dir.join("groundtruth.tum");
-                        gt_file = Some(
-                            TumFile::open(&path, "odom", resumed)
-                                .with_context(|| format!("opening {}", path.display()))?,
-                        );
-                    }
-                    if let Some(file) = gt_file.as_mut() {
-                        file.write(&TumPose {
-                            stamp_ns: gt.stamp_ns,
-                            x: gt.x_m,
-                            y: gt.y_m,
-                            z: gt.z_m,
-                            yaw: gt.yaw_rad,
-                        })?;
-                    }
+                    publish_ground_truth(&mut ground_truth, &mut gt_file, &ctx, resumed, gt)?;
                 }
                 checkpoint.save(&TiCheckpoint {
                     next_frame: meta.index + 1,
