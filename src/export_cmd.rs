@@ -43,26 +43,37 @@ fn parse_device(flag: &str, d: &str) -> Result<Device> {
     Device::parse(d).with_context(|| format!("{flag} `{d}`: expected xwr14xx, xwr16xx or xwr18xx"))
 }
 
-pub fn export(args: &ExportArgs) -> Result<()> {
-    let launch =
-        egoradar_launcher::load_launch(&args.launch, &args.set, crate::services::KNOWN_SERVICES)?;
-    let process = match &args.process {
+/// The launch file `path` (after `set`) and the simulator settings of its capture process:
+/// `process`, or the one running the capture service. Refused when that process does not
+/// simulate (nothing to export).
+pub(crate) fn simulated_capture(
+    path: &Path,
+    set: &[String],
+    process: Option<&str>,
+) -> Result<(egoradar_launcher::LaunchFile, capture::SimulatorSection)> {
+    let launch = egoradar_launcher::load_launch(path, set, crate::services::KNOWN_SERVICES)?;
+    let process = match process {
         Some(name) => launch
             .process(name)
-            .with_context(|| format!("{}: no process `{name}`", args.launch.display()))?,
+            .with_context(|| format!("{}: no process `{name}`", path.display()))?,
         None => launch
             .processes
             .iter()
             .find(|p| p.service == "capture")
-            .with_context(|| format!("{}: no capture process", args.launch.display()))?,
+            .with_context(|| format!("{}: no capture process", path.display()))?,
     };
     let parts = capture::simulator_section(process.config.clone()).with_context(|| {
         format!(
             "{}: process `{}`: only a simulated run can be exported",
-            args.launch.display(),
+            path.display(),
             process.name
         )
     })?;
+    Ok((launch, parts))
+}
+
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let (launch, parts) = simulated_capture(&args.launch, &args.set, args.process.as_deref())?;
     let mut radar = parts.radar;
     let original = radar.name.clone();
     if let Some(d) = &args.on_board {

@@ -8,7 +8,7 @@
 //! radar, for the tracker's noise model and the frame period) and `groundtruth.tum`; printed:
 //! the command that runs `launch/ti-demo-uart.toml` on them.
 
-use crate::services::capture;
+use crate::export_cmd::simulated_capture;
 use anyhow::{Context, Result};
 use egoradar_capture::dca1000_export::exact_tum_line;
 use egoradar_capture::ti_uart::{
@@ -107,25 +107,7 @@ pub fn write_stream(
 }
 
 pub fn export(args: &ExportTiArgs) -> Result<()> {
-    let launch =
-        egoradar_launcher::load_launch(&args.launch, &args.set, crate::services::KNOWN_SERVICES)?;
-    let process = match &args.process {
-        Some(name) => launch
-            .process(name)
-            .with_context(|| format!("{}: no process `{name}`", args.launch.display()))?,
-        None => launch
-            .processes
-            .iter()
-            .find(|p| p.service == "capture")
-            .with_context(|| format!("{}: no capture process", args.launch.display()))?,
-    };
-    let parts = capture::simulator_section(process.config.clone()).with_context(|| {
-        format!(
-            "{}: process `{}`: only a simulated run can be exported",
-            args.launch.display(),
-            process.name
-        )
-    })?;
+    let (launch, parts) = simulated_capture(&args.launch, &args.set, args.process.as_deref())?;
     // The launch file's DSP settings: the detections are those of its simulated run.
     let dsp: DspConfig = match launch.processes.iter().find(|p| p.service == "dsp") {
         Some(p) => p.config.clone().try_into().context("dsp configuration")?,
