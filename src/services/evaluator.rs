@@ -114,13 +114,9 @@ struct RunSoFar {
 }
 
 impl RunSoFar {
-    fn resume(ctx: &ProcessContext) -> Result<Self> {
-        let path = ctx
-            .run_dir
-            .join(STATE_DIR)
-            .join(format!("{}.journal", ctx.process));
-        let (journal, records) = Journal::open(&path)?;
-        let mut run = Self {
+    /// Nothing taken yet, journaled to `journal`.
+    fn empty(journal: Journal) -> Self {
+        Self {
             gt: BTreeMap::new(),
             odom: BTreeMap::new(),
             map: BTreeMap::new(),
@@ -128,7 +124,16 @@ impl RunSoFar {
             loop_closures: 0,
             descriptors: BTreeMap::new(),
             journal,
-        };
+        }
+    }
+
+    fn resume(ctx: &ProcessContext) -> Result<Self> {
+        let path = ctx
+            .run_dir
+            .join(STATE_DIR)
+            .join(format!("{}.journal", ctx.process));
+        let (journal, records) = Journal::open(&path)?;
+        let mut run = Self::empty(journal);
         let bad = |e: String| anyhow::anyhow!("journal {}: {e}", path.display());
         for r in &records {
             match r.tag {
@@ -421,15 +426,7 @@ mod tests {
     fn invalid_steps_are_counted_once_per_stamp_from_the_odom_trajectory() {
         let dir = tempfile::tempdir().unwrap();
         let (journal, _) = Journal::open(&dir.path().join("e.journal")).unwrap();
-        let mut run = RunSoFar {
-            gt: BTreeMap::new(),
-            odom: BTreeMap::new(),
-            map: BTreeMap::new(),
-            odom_invalid: BTreeSet::new(),
-            loop_closures: 0,
-            descriptors: BTreeMap::new(),
-            journal,
-        };
+        let mut run = RunSoFar::empty(journal);
         let pose = |stamp_ns| PoseStamped {
             stamp_ns,
             ..PoseStamped::default()
