@@ -31,6 +31,7 @@ and ``services/node/src/pubsub.rs``:
 import ctypes
 import math
 import sys
+import time
 
 import iceoryx2 as iox2
 
@@ -48,11 +49,12 @@ SUBSCRIBER_BUFFER = 4
 
 
 class StreamHeader(ctypes.Structure):
-    """Common prefix of every egoradar user header (``egoradar.StreamHeader.v1``)."""
+    """Common prefix of every egoradar user header (``egoradar.StreamHeader.v2``)."""
 
     _fields_ = [
         ("seq", ctypes.c_uint64),  # per publisher, +1 per message; gaps are misses
         ("stamp_ns", ctypes.c_uint64),  # sensor time of the data
+        ("capture_ns", ctypes.c_uint64),  # wall clock when the frame was captured
         ("flags", ctypes.c_uint32),  # FLAG_* bits
         ("count", ctypes.c_uint32),  # valid elements in the payload slice
     ]
@@ -60,11 +62,11 @@ class StreamHeader(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """Type name of the Rust peer (only the outermost type's name is matched)."""
-        return "egoradar.StreamHeader.v1"
+        return "egoradar.StreamHeader.v2"
 
 
 class TrajectoryHeader(ctypes.Structure):
-    """User header of the trajectory topic, 32 bytes."""
+    """User header of the trajectory topic, 40 bytes."""
 
     _fields_ = [
         ("stream", StreamHeader),
@@ -75,7 +77,7 @@ class TrajectoryHeader(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """Type name iceoryx2 compares with the Rust publisher's."""
-        return "egoradar.TrajectoryHeader.v1"
+        return "egoradar.TrajectoryHeader.v2"
 
 
 class PoseStamped(ctypes.Structure):
@@ -95,8 +97,8 @@ class PoseStamped(ctypes.Structure):
         return "egoradar.PoseStamped.v1"
 
 
-assert ctypes.sizeof(StreamHeader) == 24
-assert ctypes.sizeof(TrajectoryHeader) == 32
+assert ctypes.sizeof(StreamHeader) == 32
+assert ctypes.sizeof(TrajectoryHeader) == 40
 assert ctypes.sizeof(PoseStamped) == 104
 
 
@@ -183,11 +185,13 @@ def main() -> int:
                 # `first_index`); a controller wants the newest pose.
                 last = poses[count - 1]
                 note = " INVALID" if stream.flags & FLAG_INVALID else ""
+                # How old the pose is: now minus when its radar frame was captured.
+                age_ms = (time.time_ns() - stream.capture_ns) * 1e-6 if stream.capture_ns else math.nan
                 print(
                     f"{frame:4} seq={stream.seq:<4} poses={header.first_index + count:<4} "
                     f"t={last.stamp_ns * 1e-9:.3f} x={last.x_m:.3f} y={last.y_m:.3f} "
                     f"yaw={math.degrees(last.yaw_rad):.2f}deg "
-                    f"sigma_x={math.sqrt(max(last.covariance[0], 0.0)):.3f}{note}",
+                    f"sigma_x={math.sqrt(max(last.covariance[0], 0.0)):.3f} age={age_ms:.1f}ms{note}",
                     flush=True,
                 )
             end = bool(stream.flags & FLAG_END_OF_STREAM)

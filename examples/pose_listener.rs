@@ -36,8 +36,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         poses.drain(|h, p| {
             if let Some(last) = p.last() {
                 let frame = if h.frame == FRAME_MAP { "map" } else { "odom" };
+                // How old the pose is: now minus when its radar frame was captured.
+                let age_ms =
+                    egoradar_node::now_ns().saturating_sub(h.stream.capture_ns) as f64 * 1e-6;
                 println!(
-                    "{frame:4} t={:.3} x={:.3} y={:.3} yaw={:.2}°",
+                    "{frame:4} t={:.3} x={:.3} y={:.3} yaw={:.2}° age={age_ms:.1} ms",
                     last.stamp_ns as f64 * 1e-9,
                     last.x_m,
                     last.y_m,

@@ -182,6 +182,28 @@ enum TopicsCommand {
         #[arg(long)]
         duration: Option<f64>,
     },
+    /// Age of each message of a topic as it arrives (now minus its frame's capture time),
+    /// like `ros2 topic delay`, with a summary every second.
+    Delay {
+        /// `trajectory` or `egoradar/radar0/trajectory`
+        topic: String,
+        #[arg(long)]
+        domain: Option<String>,
+        #[arg(long, default_value = "radar0")]
+        sensor: String,
+        /// Messages in the summary's window
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Stop after this many messages
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Only the summaries, not a line per message
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Print messages of a topic.
     Echo {
         topic: String,
@@ -284,6 +306,25 @@ fn run(cli: Cli) -> Result<()> {
                 topics_cmd::Mode::Hz {
                     window,
                     duration: duration.map(Duration::from_secs_f64),
+                },
+            ),
+            TopicsCommand::Delay {
+                topic,
+                domain,
+                sensor,
+                window,
+                count,
+                duration,
+                quiet,
+            } => topics_cmd::watch(
+                &topic,
+                domain.as_deref(),
+                &sensor,
+                topics_cmd::Mode::Delay {
+                    window,
+                    count,
+                    duration: duration.map(Duration::from_secs_f64),
+                    quiet,
                 },
             ),
             TopicsCommand::Echo {

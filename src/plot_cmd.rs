@@ -520,6 +520,7 @@ mod tests {
         StreamHeader {
             seq,
             stamp_ns: 1_000_000_000 + seq * 100_000_000,
+            capture_ns: 0,
             flags: 0,
             count: count as u32,
         }

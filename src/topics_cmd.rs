@@ -1,9 +1,10 @@
-//! `egoradar topics list | hz | echo`: like `ros2 topic`, against any running pipeline.
+//! `egoradar topics list | hz | delay | echo`: like `ros2 topic`, against any running pipeline.
 
 use anyhow::{bail, Context, Result};
 use egoradar_node::{Domain, TopicSubscriber, Wakeup};
-use egoradar_types::msg::{flag_names, HasStream};
+use egoradar_types::msg::{flag_names, HasStream, StreamHeader};
 use egoradar_types::topics::{parse_service_name, visit_topic, Topic, TopicVisitor, ALL_TOPICS};
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 /// The domains to look in: the one asked for, else every live pipeline the launcher registered,
@@ -78,6 +79,12 @@ pub enum Mode {
         window: usize,
         duration: Option<Duration>,
     },
+    Delay {
+        window: usize,
+        count: Option<u64>,
+        duration: Option<Duration>,
+        quiet: bool,
+    },
 }
 
 struct Watch {
@@ -95,6 +102,7 @@ impl TopicVisitor for Watch {
         let _guards = wakeup.attach(&[sub.listener()])?;
         let start = Instant::now();
         let mut stamps: Vec<Instant> = Vec::new();
+        let mut ages = AgeSummary::new();
         let mut last_print = Instant::now();
         let mut seen = 0u64;
         loop {
@@ -116,24 +124,119 @@ impl TopicVisitor for Watch {
                             stamps.remove(0);
                         }
                     }
+                    Mode::Delay {
+                        window,
+                        count,
+                        quiet,
+                        ..
+                    } => {
+                        let s = h.stream();
+                        if !s.is_end_of_stream() {
+                            let age = message_age(s.capture_ns, egoradar_node::now_ns());
+                            if !quiet {
+                                print_age(sub.service_name(), s, age);
+                            }
+                            ages.push(age, window);
+                        }
+                        done = count.is_some_and(|c| seen >= c);
+                    }
                 }
                 Ok(())
             })?;
-            if let Mode::Hz { duration, .. } = self.mode {
-                if last_print.elapsed() >= Duration::from_secs(1) {
-                    last_print = Instant::now();
-                    print_rate(&stamps, sub.missed());
+            let (Mode::Hz { duration, .. } | Mode::Delay { duration, .. }) = self.mode else {
+                if done || sub.finished() {
+                    break;
                 }
-                done |= duration.is_some_and(|d| start.elapsed() >= d);
+                continue;
+            };
+            if last_print.elapsed() >= Duration::from_secs(1) {
+                last_print = Instant::now();
+                self.summarise(&stamps, &ages, sub.missed());
             }
+            done |= duration.is_some_and(|d| start.elapsed() >= d);
             if done || sub.finished() {
                 break;
             }
         }
-        if let Mode::Hz { .. } = self.mode {
-            print_rate(&stamps, sub.missed());
-        }
+        self.summarise(&stamps, &ages, sub.missed());
         Ok(())
+    }
+}
+
+impl Watch {
+    fn summarise(&self, stamps: &[Instant], ages: &AgeSummary, missed: u64) {
+        match self.mode {
+            Mode::Hz { .. } => print_rate(stamps, missed),
+            Mode::Delay { .. } => println!("{}", ages.summary(missed)),
+            Mode::Echo { .. } => {}
+        }
+    }
+}
+
+/// How old a message captured at `capture_ns` (wall clock) is at `now_ns`; `None` when its
+/// publisher did not know (a recording made before messages carried their capture time).
+fn message_age(capture_ns: u64, now_ns: u64) -> Option<Duration> {
+    (capture_ns != 0).then(|| Duration::from_nanos(now_ns.saturating_sub(capture_ns)))
+}
+
+fn print_age(service: &str, s: &StreamHeader, age: Option<Duration>) {
+    let age = match age {
+        Some(a) => format!("{:.3} ms", a.as_secs_f64() * 1e3),
+        None => "unknown (no capture time)".into(),
+    };
+    println!(
+        "{service} seq={} stamp={}.{:09} age={age}",
+        s.seq,
+        s.stamp_ns / 1_000_000_000,
+        s.stamp_ns % 1_000_000_000,
+    );
+}
+
+/// The ages of the last `window` messages, for the summary `topics delay` prints each second.
+#[derive(Debug, Default)]
+struct AgeSummary {
+    ages: VecDeque<Duration>,
+    unknown: u64,
+}
+
+impl AgeSummary {
+    fn new() -> Self {
+        Self::default()
+    }
+
+    fn push(&mut self, age: Option<Duration>, window: usize) {
+        let Some(age) = age else {
+            self.unknown += 1;
+            return;
+        };
+        self.ages.push_back(age);
+        while self.ages.len() > window.max(1) {
+            self.ages.pop_front();
+        }
+    }
+
+    fn summary(&self, missed: u64) -> String {
+        if self.ages.is_empty() {
+            return format!(
+                "no messages with a capture time (unknown: {})",
+                self.unknown
+            );
+        }
+        let mut sorted: Vec<f64> = self.ages.iter().map(Duration::as_secs_f64).collect();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len();
+        let mean = sorted.iter().sum::<f64>() / n as f64;
+        let var = sorted.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n as f64;
+        let q = |q: f64| sorted[egoradar_node::latency::nearest_rank(q, n)];
+        format!(
+            "average delay: {:.4}s\n\tmin: {:.4}s max: {:.4}s std dev: {:.5}s p50: {:.4}s p99: {:.4}s window: {n} missed: {missed}",
+            mean,
+            sorted[0],
+            sorted[n - 1],
+            var.sqrt(),
+            q(0.5),
+            q(0.99),
+        )
     }
 }
 
@@ -192,4 +295,41 @@ pub fn watch(spec: &str, domain: Option<&str>, sensor: &str, mode: Mode) -> Resu
         },
     )
     .context("unknown topic")?
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_message_captured_three_milliseconds_ago_is_three_milliseconds_old() {
+        let now = 1_700_000_000_000_000_000;
+        assert_eq!(
+            message_age(now - 3_000_000, now),
+            Some(Duration::from_millis(3))
+        );
+        assert_eq!(message_age(0, now), None, "no capture time: unknown");
+        assert_eq!(
+            message_age(now + 5, now),
+            Some(Duration::ZERO),
+            "clock skew"
+        );
+    }
+
+    #[test]
+    fn the_summary_reports_the_window_and_its_quantiles() {
+        let mut s = AgeSummary::new();
+        for ms in 1..=120 {
+            s.push(Some(Duration::from_millis(ms)), 100);
+        }
+        s.push(None, 100);
+        let text = s.summary(2);
+        // Messages 21..=120 ms: mean 70.5 ms, p50 70 ms, p99 119 ms.
+        assert!(text.starts_with("average delay: 0.0705s"), "{text}");
+        assert!(text.contains("min: 0.0210s max: 0.1200s"), "{text}");
+        assert!(
+            text.contains("p50: 0.0700s p99: 0.1190s window: 100 missed: 2"),
+            "{text}"
+        );
+    }
 }

@@ -291,7 +291,7 @@ fn topic_tools_see_a_running_pipeline() {
     };
     let list = tool(&["list"]);
     assert!(
-        list.contains("egoradar/radar0/cube") && list.contains("egoradar.CubeHeader.v1"),
+        list.contains("egoradar/radar0/cube") && list.contains("egoradar.CubeHeader.v2"),
         "{list}"
     );
     let echo = tool(&["echo", "ground_truth", "--count", "2"]);

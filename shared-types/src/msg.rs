@@ -40,12 +40,16 @@ pub fn flag_names(flags: u32) -> Vec<&'static str> {
 /// The common prefix of every user header.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.StreamHeader.v1")]
+#[type_name("egoradar.StreamHeader.v2")]
 pub struct StreamHeader {
     /// Per-publisher sequence number, starting at 0, +1 per message; gaps are misses.
     pub seq: u64,
     /// Sensor time of the data (start of the frame), ns.
     pub stamp_ns: u64,
+    /// Wall-clock time (ns since the Unix epoch) at which the capture had this frame, carried
+    /// unchanged through every stage: a message's age on arrival is `now - capture_ns`. The
+    /// node kit fills it (0 = unknown, e.g. an end of stream before any frame).
+    pub capture_ns: u64,
     /// `FLAG_*` bits.
     pub flags: u32,
     /// Number of valid elements in the payload slice.
@@ -82,7 +86,7 @@ pub const SAMPLE_FORMAT_REAL: u32 = 1;
 /// `loop * n_tx + tx_slot` (TDM order of the configuration), the order TI's DCA1000 delivers.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.CubeHeader.v1")]
+#[type_name("egoradar.CubeHeader.v2")]
 pub struct CubeHeader {
     pub stream: StreamHeader,
     /// `RadarConfig::id()` of the configuration that shaped this cube.
@@ -112,7 +116,7 @@ pub struct ComplexI16 {
 /// history so that late-joining subscribers get it.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.ConfigHeader.v1")]
+#[type_name("egoradar.ConfigHeader.v2")]
 pub struct ConfigHeader {
     pub stream: StreamHeader,
     pub config_id: u64,
@@ -126,7 +130,7 @@ pub const AZIMUTH_GRID_UNIFORM_SINE: u32 = 1;
 /// Range-azimuth power spectrum P(R, θ), elements `[range][azimuth]` linear power (f32).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("egoradar.RangeAzimuthHeader.v1")]
+#[type_name("egoradar.RangeAzimuthHeader.v2")]
 pub struct RangeAzimuthHeader {
     pub stream: StreamHeader,
     pub n_range: u32,
@@ -155,7 +159,7 @@ pub struct RangeAzimuthHeader {
 /// column 0 is `−v_max`, and `+v_max` is not represented: it aliases onto `−v_max`).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("egoradar.RangeDopplerHeader.v1")]
+#[type_name("egoradar.RangeDopplerHeader.v2")]
 pub struct RangeDopplerHeader {
     pub stream: StreamHeader,
     pub n_range: u32,
@@ -193,7 +197,7 @@ pub struct Detection {
 
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.DetectionsHeader.v1")]
+#[type_name("egoradar.DetectionsHeader.v2")]
 pub struct DetectionsHeader {
     pub stream: StreamHeader,
     /// Detections before the cap on their number.
@@ -227,7 +231,7 @@ pub struct Track {
 
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("egoradar.TracksHeader.v2")]
+#[type_name("egoradar.TracksHeader.v3")]
 pub struct TracksHeader {
     pub stream: StreamHeader,
     /// The platform's turn from the frame stamped `turn_since_stamp_ns` to this one, as the
@@ -277,7 +281,7 @@ pub struct OdometryStep {
 
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.OdometryHeader.v1")]
+#[type_name("egoradar.OdometryHeader.v2")]
 pub struct OdometryHeader {
     pub stream: StreamHeader,
 }
@@ -288,7 +292,7 @@ pub const DESCRIPTOR_RANGE_HISTOGRAM: u32 = 0;
 /// A compact per-frame descriptor for loop detection (elements f32).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.DescriptorHeader.v1")]
+#[type_name("egoradar.DescriptorHeader.v2")]
 pub struct DescriptorHeader {
     pub stream: StreamHeader,
     pub kind: u32,
@@ -314,7 +318,7 @@ pub struct LoopClosure {
 
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.LoopClosureHeader.v1")]
+#[type_name("egoradar.LoopClosureHeader.v2")]
 pub struct LoopClosureHeader {
     pub stream: StreamHeader,
 }
@@ -338,7 +342,7 @@ pub struct PoseStamped {
 /// The trajectory so far (or a window of it) in `odom` or `map`.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.TrajectoryHeader.v1")]
+#[type_name("egoradar.TrajectoryHeader.v2")]
 pub struct TrajectoryHeader {
     pub stream: StreamHeader,
     pub frame: u32,
@@ -364,7 +368,7 @@ pub struct GroundTruthPose {
 
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.GroundTruthHeader.v1")]
+#[type_name("egoradar.GroundTruthHeader.v2")]
 pub struct GroundTruthHeader {
     pub stream: StreamHeader,
 }
@@ -402,7 +406,7 @@ pub struct HealthCounter {
 /// A process's periodic health report; elements are its counters.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("egoradar.HealthHeader.v1")]
+#[type_name("egoradar.HealthHeader.v2")]
 pub struct HealthHeader {
     pub stream: StreamHeader,
     pub process: Name32,

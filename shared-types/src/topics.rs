@@ -233,6 +233,6 @@ mod tests {
         assert_eq!(s, "egoradar/radar0/cube");
         assert_eq!(parse_service_name(&s), Some(("radar0", "cube")));
         assert_eq!(parse_service_name("other/radar0/cube"), None);
-        assert_eq!(Cube::header_type_name(), "egoradar.CubeHeader.v1");
+        assert_eq!(Cube::header_type_name(), "egoradar.CubeHeader.v2");
     }
 }

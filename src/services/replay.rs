@@ -75,9 +75,9 @@ impl<T: Topic> Replayed for ReplayedTopic<T> {
             return Ok(());
         }
         self.publisher.publish_with(stamp_ns, count, |out_h, out| {
-            let flags = header.stream().flags;
             *out_h = header;
-            out_h.stream_mut().flags = flags;
+            // The frame is captured anew now: its age counts from the replay, not the run.
+            out_h.stream_mut().capture_ns = 0;
             // SAFETY: as above; `out` has exactly `count` elements of `e` bytes.
             unsafe {
                 std::ptr::copy_nonoverlapping(

@@ -82,6 +82,10 @@ impl<T: Topic> Counters for TopicPublisher<T> {
     fn counters(&self, out: &mut Vec<(String, u64)>) {
         out.push((format!("{}.sent", T::NAME), self.sent()));
         out.push((format!("{}.dropped", T::NAME), self.dropped()));
+        if let Some([p50, p99]) = self.age_quantiles([0.5, 0.99]) {
+            out.push((format!("{}.age_p50_us", T::NAME), p50 / 1000));
+            out.push((format!("{}.age_p99_us", T::NAME), p99 / 1000));
+        }
     }
 }
 

@@ -6,6 +6,7 @@
 //! Every pipeline runs in its own domain (iceoryx2 `global.prefix`).
 
 mod health;
+pub mod latency;
 mod pubsub;
 mod runner;
 mod state;

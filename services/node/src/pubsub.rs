@@ -1,6 +1,7 @@
 //! Typed publishers and subscribers for egoradar topics.
 
-use crate::Pacing;
+use crate::latency::{self, AgeWindow};
+use crate::{now_ns, Pacing};
 use anyhow::Result;
 use egoradar_types::msg::{HasStream, StreamHeader, FLAG_END_OF_STREAM};
 use egoradar_types::topics::{service_name, Delivery, Health, Topic};
@@ -59,6 +60,15 @@ pub fn depth_of(topic: &str) -> Depth {
 fn time_ordered(topic: &str) -> bool {
     !matches!(topic, "trajectory" | "loop_closure" | "health" | "config")
 }
+
+/// Topics whose messages stand for a radar frame and carry its capture time (not the
+/// processes' reports or the radar's configuration).
+fn carries_frames(topic: &str) -> bool {
+    !matches!(topic, "health" | "config")
+}
+
+/// Message ages are reported over the last second.
+const AGE_WINDOW_NS: u64 = 1_000_000_000;
 
 /// Health has one publisher per process.
 const MAX_HEALTH_PUBLISHERS: usize = 32;
@@ -147,6 +157,8 @@ pub struct TopicPublisher<T: Topic> {
     stalls: Arc<Mutex<Stalls>>,
     /// The most subscribers seen at once (lossless: one missing is waited for).
     most_subscribers: usize,
+    /// How old what went out over the last second was (since its frame's capture).
+    ages: AgeWindow,
     service: String,
 }
 
@@ -230,6 +242,7 @@ impl<T: Topic> TopicPublisher<T> {
             dropped,
             stalls,
             most_subscribers: 0,
+            ages: AgeWindow::new(AGE_WINDOW_NS),
             service: name,
         };
         if matches!(pacing, Pacing::Lossless { .. }) {
@@ -309,6 +322,14 @@ impl<T: Topic> TopicPublisher<T> {
         let stream = header.stream_mut();
         stream.seq = self.seq;
         stream.count = count as u32;
+        let now = now_ns();
+        if stream.capture_ns == 0 {
+            // The frame's capture time if this process took the frame in; else it begins here.
+            stream.capture_ns = latency::capture_time_of(stream.stamp_ns).unwrap_or(now);
+        }
+        if !stream.is_end_of_stream() && carries_frames(T::NAME) {
+            self.ages.push(now, now.saturating_sub(stream.capture_ns));
+        }
         *sample.user_header_mut() = header;
         self.send(sample).map(|()| true)
     }
@@ -449,6 +470,10 @@ impl<T: Topic> TopicPublisher<T> {
 
     pub fn sent(&self) -> u64 {
         self.seq
+    }
+    /// Age (since capture) of the messages sent over the last second at the quantiles `q`.
+    pub fn age_quantiles<const N: usize>(&self, q: [f64; N]) -> Option<[u64; N]> {
+        self.ages.quantiles(now_ns(), q)
     }
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
@@ -613,6 +638,9 @@ impl<T: Topic> TopicSubscriber<T> {
             self.account(origin, stream);
             if !stream.is_end_of_stream() {
                 self.newest.set(Some(stream.stamp_ns));
+                if carries_frames(T::NAME) {
+                    latency::note_input(stream.stamp_ns, stream.capture_ns);
+                }
             }
             let count = (stream.count as usize).min(sample.payload().len());
             on_message(&header, &sample.payload()[..count])?;

@@ -65,6 +65,7 @@ fn header(seq: u64) -> CubeHeader {
         stream: StreamHeader {
             seq,
             stamp_ns: seq * 100_000_000,
+            capture_ns: 0,
             flags: 0,
             count: SAMPLES as u32,
         },

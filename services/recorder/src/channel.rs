@@ -138,7 +138,7 @@ impl ChannelSpec {
                 "\"element\":{{\"type\":\"{et}\",\"size\":{es},\"align\":{ea}}},",
                 "\"layout_version\":{lv},",
                 "\"message\":\"header bytes, then (len - header.size) / element.size elements; ",
-                "the header starts with StreamHeader {{seq: u64, stamp_ns: u64, flags: u32, count: u32}}\"}}"
+                "the header starts with StreamHeader {{seq: u64, stamp_ns: u64, capture_ns: u64, flags: u32, count: u32}}\"}}"
             ),
             enc = RAW_ENCODING,
             bo = BYTE_ORDER,
@@ -216,27 +216,27 @@ fn json_escape(s: &str) -> String {
 /// field by field against the Rust definition in this module's tests; a new message type
 /// must be added here (and to that test) before its bytes can be recorded.
 const PADDING_FREE: &[(&str, usize)] = &[
-    ("egoradar.StreamHeader.v1", 24),
-    ("egoradar.CubeHeader.v1", 64),
+    ("egoradar.StreamHeader.v2", 32),
+    ("egoradar.CubeHeader.v2", 72),
     ("egoradar.ComplexI16.v1", 4),
-    ("egoradar.ConfigHeader.v1", 32),
-    ("egoradar.RangeAzimuthHeader.v1", 48),
-    ("egoradar.RangeDopplerHeader.v1", 48),
+    ("egoradar.ConfigHeader.v2", 40),
+    ("egoradar.RangeAzimuthHeader.v2", 56),
+    ("egoradar.RangeDopplerHeader.v2", 56),
     ("egoradar.Detection.v1", 48),
-    ("egoradar.DetectionsHeader.v1", 32),
+    ("egoradar.DetectionsHeader.v2", 40),
     ("egoradar.Track.v1", 104),
-    ("egoradar.TracksHeader.v2", 48),
+    ("egoradar.TracksHeader.v3", 56),
     ("egoradar.OdometryStep.v1", 152),
-    ("egoradar.OdometryHeader.v1", 24),
-    ("egoradar.DescriptorHeader.v1", 32),
+    ("egoradar.OdometryHeader.v2", 32),
+    ("egoradar.DescriptorHeader.v2", 40),
     ("egoradar.LoopClosure.v1", 136),
-    ("egoradar.LoopClosureHeader.v1", 24),
+    ("egoradar.LoopClosureHeader.v2", 32),
     ("egoradar.PoseStamped.v1", 104),
-    ("egoradar.TrajectoryHeader.v1", 32),
+    ("egoradar.TrajectoryHeader.v2", 40),
     ("egoradar.GroundTruthPose.v1", 64),
-    ("egoradar.GroundTruthHeader.v1", 24),
+    ("egoradar.GroundTruthHeader.v2", 32),
     ("egoradar.HealthCounter.v1", 40),
-    ("egoradar.HealthHeader.v1", 72),
+    ("egoradar.HealthHeader.v2", 80),
     ("u8", 1),
     ("i8", 1),
     ("u16", 2),
@@ -381,6 +381,7 @@ mod tests {
         assert_tiles!(StreamHeader {
             seq,
             stamp_ns,
+            capture_ns,
             flags,
             count
         });
@@ -613,7 +614,7 @@ mod tests {
         assert_eq!(s.topic, "/egoradar/radar0/cube");
         assert_eq!(
             s.schema_name(),
-            "egoradar.CubeHeader.v1+egoradar.ComplexI16.v1"
+            "egoradar.CubeHeader.v2+egoradar.ComplexI16.v1"
         );
         assert_eq!(
             (

@@ -1542,6 +1542,7 @@ mod tests {
                 stream: StreamHeader {
                     seq: 0,
                     stamp_ns: 5,
+                    capture_ns: 0,
                     flags: 0,
                     count: 2,
                 },

@@ -44,6 +44,7 @@ fn cube(seq: u64, n: usize, noise: &mut Noise) -> (Vec<u8>, Vec<u8>) {
         stream: StreamHeader {
             seq,
             stamp_ns: 1_000 + seq * 100_000_000,
+            capture_ns: 0,
             flags: 0,
             count: n as u32,
         },
@@ -69,6 +70,7 @@ fn detections(seq: u64, n: usize) -> (Vec<u8>, Vec<u8>) {
         stream: StreamHeader {
             seq,
             stamp_ns: 2_000 + seq * 100_000_000,
+            capture_ns: 0,
             flags: 0,
             count: n as u32,
         },
@@ -98,6 +100,7 @@ fn workload(frames: u64, cube_elems: usize) -> Vec<Sent> {
         stream: StreamHeader {
             seq: 0,
             stamp_ns: 5,
+            capture_ns: 0,
             flags: 0,
             count: toml.len() as u32,
         },
@@ -226,7 +229,7 @@ fn round_trip_exact_bytes_times_and_metadata() {
             .unwrap();
         assert_eq!(
             cube.schema_name,
-            "egoradar.CubeHeader.v1+egoradar.ComplexI16.v1"
+            "egoradar.CubeHeader.v2+egoradar.ComplexI16.v1"
         );
         let spec = ChannelSpec::from_channel_metadata(&cube.topic, &cube.channel_metadata).unwrap();
         assert_eq!(spec, ChannelSpec::for_topic::<Cube>("radar0"));
