@@ -312,6 +312,16 @@ fn topic_tools_see_a_running_pipeline() {
         (rate - 10.0).abs() < 2.0,
         "the simulated radar runs at 10 Hz, measured {rate}"
     );
+    // The age of each pose as it arrives, from its radar frame's capture: positive, and well
+    // under a second even on two busy cores.
+    let delay = tool(&["delay", "egoradar/radar0/trajectory", "--count", "5"]);
+    let ages: Vec<f64> = delay
+        .lines()
+        .filter_map(|l| l.split(" age=").nth(1)?.strip_suffix(" ms")?.parse().ok())
+        .collect();
+    assert_eq!(ages.len(), 5, "{delay}");
+    assert!(ages.iter().all(|&a| a > 0.0 && a < 1000.0), "{delay}");
+    assert!(delay.contains("average delay: "), "{delay}");
     let _ = child.kill();
     let _ = child.wait();
 }

@@ -386,3 +386,72 @@ fn a_restarted_consumer_takes_back_from_the_history_what_it_missed_while_it_was_
     publisher.update_connections();
     assert!(stamps(&recorder).is_empty());
 }
+
+#[test]
+fn a_frame_keeps_its_capture_time_through_a_stage_and_its_age_is_reported() {
+    use egoradar_node::{now_ns, Counters};
+    use egoradar_types::topics::Tracks;
+    let d = domain("age");
+    let node = d.node("stage").unwrap();
+    // A stage: takes detections in, publishes tracks under the same stamp.
+    let detections_in = TopicSubscriber::<Detections>::new(&node, "r0", Pacing::Live).unwrap();
+    let tracks_out = TopicSubscriber::<Tracks>::new(&node, "r0", Pacing::Live).unwrap();
+    let mut dsp = TopicPublisher::<Detections>::new(&node, "r0", Pacing::Live, 4).unwrap();
+    let mut tracker = TopicPublisher::<Tracks>::new(&node, "r0", Pacing::Live, 4).unwrap();
+    // A frame captured 5 ms ago, stamp 7 s.
+    let captured = now_ns() - 5_000_000;
+    dsp.publish_with(7_000_000_000, 0, |h, _| {
+        h.stream.capture_ns = captured;
+        Ok(())
+    })
+    .unwrap();
+    let [age] = dsp
+        .age_quantiles([0.5])
+        .expect("one message in the last second");
+    assert!(
+        (5_000_000..1_000_000_000).contains(&age),
+        "published 5 ms after capture: {age} ns"
+    );
+    let mut stamp = 0;
+    detections_in
+        .drain(|h, _| {
+            stamp = h.stream.stamp_ns;
+            Ok(())
+        })
+        .unwrap();
+    // The tracker does not touch capture_ns: the kit finds it by the stamp.
+    tracker.publish_with(stamp, 0, |_, _| Ok(())).unwrap();
+    let mut seen = Vec::new();
+    tracks_out
+        .drain(|h, _| {
+            seen.push((h.stream.stamp_ns, h.stream.capture_ns));
+            Ok(())
+        })
+        .unwrap();
+    assert_eq!(seen, vec![(7_000_000_000, captured)]);
+    // A frame that began here (a capture source): captured when published.
+    let before = now_ns();
+    tracker
+        .publish_with(9_000_000_000, 0, |_, _| Ok(()))
+        .unwrap();
+    tracks_out
+        .drain(|h, _| {
+            assert!(h.stream.capture_ns >= before && h.stream.capture_ns <= now_ns());
+            Ok(())
+        })
+        .unwrap();
+    // Health carries the ages.
+    let mut counters = Vec::new();
+    tracker.counters(&mut counters);
+    let names: Vec<&str> = counters.iter().map(|(n, _)| n.as_str()).collect();
+    assert!(names.contains(&"tracks.age_p50_us"), "{names:?}");
+    let p99 = counters
+        .iter()
+        .find(|(n, _)| n == "tracks.age_p99_us")
+        .unwrap()
+        .1;
+    assert!(
+        p99 >= 5_000,
+        "the older of the two frames is at least 5 ms old: {p99} us"
+    );
+}
