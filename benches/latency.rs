@@ -6,10 +6,17 @@
 //! 20, after a 3 s warm-up), `--radar wheelchair|iwr1443` (default both), `--load idle|busy`
 //! (default both).
 //!
-//! The runs: `launch/wheelchair-1kmh.toml` (the 79 GHz radar, FFT beamformer) and
-//! `launch/uav-warehouse-1.toml` with its IWR1443 at 10 Hz instead of 5 (Capon beamformer; the
-//! fused odometry, whose grid search runs on every frame), each with `capture.pacing=live`, as
-//! the launch file has it otherwise (recorder with Foxglove channels, evaluator). This process
+//! The runs, each with `capture.pacing=live` and otherwise as the launch file has it (recorder
+//! with Foxglove channels, evaluator):
+//! - `launch/wheelchair-1kmh.toml`: the 79 GHz radar (FFT beamformer), simulated live.
+//! - `launch/dca1000-file.toml` on a DCA1000 capture of warehouse flight 1 with its IWR1443 at
+//!   10 Hz instead of 5 (`egoradar export-dca1000`, made once and kept in
+//!   `target/latency-bench/`): Capon beamformer, the fused odometry whose grid search runs on
+//!   every frame, the optimiser. A file source, as a real radar's capture would be: simulating
+//!   an IWR1443 cube takes more than a frame period of CPU, which would starve the pipeline
+//!   it feeds on two cores.
+//!
+//! This process
 //! subscribes to each topic like any consumer and takes the age of the first copy of each
 //! frame. A stage's latency is its output's age minus its input's, frame by frame: dsp from
 //! the cube, tracker from the detections, matcher from the tracks, optimiser from the
@@ -17,8 +24,8 @@
 //! utime + stime from /proc/PID/stat over the measured window, in % of one core. The busy
 //! core is a thread of this process spinning for the whole run.
 //!
-//! The simulator is the capture here: its CPU use is the cost of making the cube, which a real
-//! radar's capture (a DCA1000 socket) does not have.
+//! The wheelchair's capture is the simulator: its CPU use is the cost of making the cube, which
+//! a real radar's capture does not have.
 
 use anyhow::{bail, Context, Result};
 use egoradar_node::latency::nearest_rank;
@@ -40,6 +47,8 @@ const WARM_UP: Duration = Duration::from_secs(3);
 struct Case {
     name: &'static str,
     launch: &'static str,
+    /// Captured from a DCA1000 export of this launch file instead of simulated live.
+    exported_from: Option<&'static str>,
     /// Target for cube → pose p99, ms.
     target_ms: f64,
     /// Stages in pipeline order: (process, output topic, input topic).
@@ -49,6 +58,7 @@ struct Case {
 const WHEELCHAIR: Case = Case {
     name: "wheelchair-79g (FFT beamformer, fused odometry)",
     launch: "launch/wheelchair-1kmh.toml",
+    exported_from: None,
     target_ms: 15.0,
     stages: &[
         ("capture", "cube", ""),
@@ -62,7 +72,8 @@ const WHEELCHAIR: Case = Case {
 
 const IWR1443: Case = Case {
     name: "iwr1443 at 10 Hz (Capon, fused odometry with the grid search, optimiser)",
-    launch: "launch/uav-warehouse-1.toml",
+    launch: "launch/dca1000-file.toml",
+    exported_from: Some("launch/uav-warehouse-1.toml"),
     target_ms: 25.0,
     stages: &[
         ("capture", "cube", ""),
@@ -242,19 +253,17 @@ fn measure(
     busy: bool,
 ) -> Result<(Ages, BTreeMap<String, f64>)> {
     let domain = format!("eglat{}_{}_", std::process::id(), run_dir_tag(run_dir));
-    let mut sets = vec![
-        "capture.pacing=live".to_string(),
-        // Enough frames for the warm-up, the window and the tail, at 10 Hz.
-        format!("capture.max_frames={}", ((seconds + 10.0) * 10.0) as u64),
-    ];
-    if case.launch.contains("uav-warehouse") {
-        let preset = root.join("shared-types/presets/iwr1443.toml");
-        let text = std::fs::read_to_string(&preset)?
-            .replace("frame_rate_hz = 5.0", "frame_rate_hz = 10.0");
-        std::fs::create_dir_all(run_dir)?;
-        let radar = run_dir.join("iwr1443-10hz.toml");
-        std::fs::write(&radar, text)?;
-        sets.push(format!("capture.radar={}", radar.display()));
+    let mut sets = vec!["capture.pacing=live".to_string()];
+    if case.exported_from.is_none() {
+        sets.push(format!("capture.max_frames={}", frames(seconds)));
+    }
+    if let Some(simulated) = case.exported_from {
+        let dir = export_capture(root, simulated, frames(seconds))?;
+        let file = |name: &str| dir.join(name).display().to_string();
+        sets.push(format!("capture.file={}", file("adc_data.bin")));
+        sets.push(format!("capture.cfg={}", file("profile.cfg")));
+        sets.push(format!("capture.rf={}", file("radar.toml")));
+        sets.push(format!("capture.ground_truth={}", file("groundtruth.tum")));
     }
     let stop = Arc::new(AtomicBool::new(false));
     let spinner = busy.then(|| {
@@ -277,6 +286,64 @@ fn measure(
     result
 }
 
+/// Enough frames for the start, the warm-up, the window and the tail, at 10 Hz.
+fn frames(seconds: f64) -> u64 {
+    ((seconds + 10.0) * 10.0) as u64
+}
+
+/// A DCA1000 capture of `launch`'s simulated run with the IWR1443 at 10 Hz: made once per
+/// length, then reused.
+fn export_capture(root: &Path, launch: &str, frames: u64) -> Result<PathBuf> {
+    let dir = root.join(format!("target/latency-bench/iwr1443-10hz-{frames}"));
+    // Written once the export has succeeded: an interrupted one is made again.
+    let done = dir.join("export.done");
+    if done.exists() {
+        return Ok(dir);
+    }
+    std::fs::create_dir_all(&dir)?;
+    let preset = root.join("shared-types/presets/iwr1443.toml");
+    let text = std::fs::read_to_string(&preset)?;
+    if !text.contains("frame_rate_hz = 5.0") {
+        bail!(
+            "{}: no `frame_rate_hz = 5.0` to raise to 10 Hz",
+            preset.display()
+        );
+    }
+    let radar = dir.join("iwr1443-10hz.toml");
+    std::fs::write(
+        &radar,
+        text.replace("frame_rate_hz = 5.0", "frame_rate_hz = 10.0"),
+    )?;
+    println!(
+        "exporting {frames} frames of {launch} at 10 Hz to {} (once)",
+        dir.display()
+    );
+    let status = Command::new(egoradar_exe(root))
+        .current_dir(root)
+        .arg("export-dca1000")
+        .arg(launch)
+        .arg("--out")
+        .arg(&dir)
+        .arg("--set")
+        .arg(format!("capture.radar={}", radar.display()))
+        .arg("--set")
+        .arg(format!("capture.max_frames={frames}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()?;
+    if !status.success() {
+        bail!("egoradar export-dca1000 {launch} failed ({status})");
+    }
+    std::fs::write(&done, b"")?;
+    Ok(dir)
+}
+
+fn egoradar_exe(root: &Path) -> PathBuf {
+    std::env::var("EGORADAR_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root.join("target/release/egoradar"))
+}
+
 fn run_dir_tag(run_dir: &Path) -> String {
     run_dir
         .file_name()
@@ -291,9 +358,7 @@ fn launch(
     domain: &str,
     sets: &[String],
 ) -> Result<Child> {
-    let exe = std::env::var("EGORADAR_BIN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| root.join("target/release/egoradar"));
+    let exe = egoradar_exe(root);
     let mut cmd = Command::new(&exe);
     cmd.current_dir(root)
         .arg("launch")
@@ -305,8 +370,10 @@ fn launch(
     for s in sets {
         cmd.arg("--set").arg(s);
     }
+    std::fs::create_dir_all(run_dir)?;
+    let log = std::fs::File::create(run_dir.join("launch.log"))?;
     cmd.stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(log)
         .spawn()
         .with_context(|| format!("starting {} (cargo build --release first)", exe.display()))
 }
