@@ -445,10 +445,10 @@ mod tests {
     #[test]
     fn layouts_are_stable() {
         // Peers in other languages match these sizes; a change needs a new `vN`.
-        assert_eq!(size_of::<StreamHeader>(), 24);
-        assert_eq!(size_of::<CubeHeader>(), 64);
-        assert_eq!(size_of::<RangeAzimuthHeader>(), 48);
-        assert_eq!(size_of::<RangeDopplerHeader>(), 48);
+        assert_eq!(size_of::<StreamHeader>(), 32);
+        assert_eq!(size_of::<CubeHeader>(), 72);
+        assert_eq!(size_of::<RangeAzimuthHeader>(), 56);
+        assert_eq!(size_of::<RangeDopplerHeader>(), 56);
         assert_eq!(size_of::<ComplexI16>(), 4);
         assert_eq!(size_of::<Detection>(), 48);
         assert_eq!(size_of::<Track>(), 104);
@@ -456,7 +456,7 @@ mod tests {
         assert_eq!(size_of::<PoseStamped>(), 104);
         assert_eq!(size_of::<GroundTruthPose>(), 64);
         assert_eq!(size_of::<HealthCounter>(), 40);
-        assert_eq!(size_of::<HealthHeader>(), 72);
+        assert_eq!(size_of::<HealthHeader>(), 80);
         assert_eq!(align_of::<CubeHeader>(), 8);
     }
 

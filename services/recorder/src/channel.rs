@@ -551,12 +551,13 @@ mod tests {
         h.n_rx = 4;
         let e = [ComplexI16::new(1, -2), ComplexI16::new(0x1234, 7)];
         let b = message_bytes::<topics::Cube>(&h, &e).unwrap();
-        assert_eq!(b.len(), 64 + 8);
+        let hs = size_of::<CubeHeader>();
+        assert_eq!(b.len(), hs + 8);
         assert_eq!(&b[0..8], &h.stream.seq.to_ne_bytes());
         assert_eq!(&b[offset_of!(CubeHeader, n_rx)..][..4], &4u32.to_ne_bytes());
-        assert_eq!(&b[64..66], &1i16.to_ne_bytes());
-        assert_eq!(&b[66..68], &(-2i16).to_ne_bytes());
-        assert_eq!(&b[68..70], &0x1234i16.to_ne_bytes());
+        assert_eq!(&b[hs..hs + 2], &1i16.to_ne_bytes());
+        assert_eq!(&b[hs + 2..hs + 4], &(-2i16).to_ne_bytes());
+        assert_eq!(&b[hs + 4..hs + 6], &0x1234i16.to_ne_bytes());
     }
 
     #[test]
@@ -579,12 +580,13 @@ mod tests {
         // Unaligned on purpose: the reader hands out bytes at any offset.
         let mut shifted = vec![0u8];
         shifted.extend_from_slice(&b);
+        let hs = size_of::<DetectionsHeader>();
         let (h2, e2) =
-            decode_message::<topics::Detections>(&shifted[1..33], &shifted[33..]).unwrap();
+            decode_message::<topics::Detections>(&shifted[1..hs + 1], &shifted[hs + 1..]).unwrap();
         assert_eq!(h2, h);
         assert_eq!(e2, e);
-        assert!(decode_message::<topics::Detections>(&b[..31], &b[32..]).is_err());
-        assert!(decode_message::<topics::Detections>(&b[..32], &b[32..40]).is_err());
+        assert!(decode_message::<topics::Detections>(&b[..hs - 1], &b[hs..]).is_err());
+        assert!(decode_message::<topics::Detections>(&b[..hs], &b[hs..hs + 8]).is_err());
         // A whole recorded body, split at the header.
         let (h3, e3) = decode_message_body::<topics::Detections>(&shifted[1..]).unwrap();
         assert_eq!((h3, e3.as_slice()), (h, &e[..]));
@@ -623,22 +625,22 @@ mod tests {
                 s.element_size,
                 s.element_align
             ),
-            (64, 8, 4, 2)
+            (72, 8, 4, 2)
         );
-        assert_eq!(s.layout_version, 1);
+        assert_eq!(s.layout_version, 2);
         let md = s.channel_metadata();
-        assert_eq!(md["header_size"], "64");
+        assert_eq!(md["header_size"], "72");
         assert_eq!(
             ChannelSpec::from_channel_metadata(&s.topic, &md).unwrap(),
             s
         );
         assert!(s
             .schema_json()
-            .contains("\"type\":\"egoradar.CubeHeader.v1\""));
+            .contains("\"type\":\"egoradar.CubeHeader.v2\""));
         let cfg = ChannelSpec::for_topic::<topics::RadarConfigTopic>("radar0");
-        assert_eq!(cfg.schema_name(), "egoradar.ConfigHeader.v1+u8");
-        assert!(s.check_message(&[0; 64], &[0; 6]).is_err());
-        assert!(s.check_message(&[0; 63], &[0; 8]).is_err());
-        s.check_message(&[0; 64], &[0; 8]).unwrap();
+        assert_eq!(cfg.schema_name(), "egoradar.ConfigHeader.v2+u8");
+        assert!(s.check_message(&[0; 72], &[0; 6]).is_err());
+        assert!(s.check_message(&[0; 71], &[0; 8]).is_err());
+        s.check_message(&[0; 72], &[0; 8]).unwrap();
     }
 }

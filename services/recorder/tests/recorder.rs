@@ -233,10 +233,10 @@ fn round_trip_exact_bytes_times_and_metadata() {
         );
         let spec = ChannelSpec::from_channel_metadata(&cube.topic, &cube.channel_metadata).unwrap();
         assert_eq!(spec, ChannelSpec::for_topic::<Cube>("radar0"));
-        assert_eq!(cube.channel_metadata["header_size"], "64");
+        assert_eq!(cube.channel_metadata["header_size"], "72");
         assert_eq!(cube.channel_metadata["element_align"], "2");
         let config = &rep.messages[0];
-        assert_eq!(config.schema_name, "egoradar.ConfigHeader.v1+u8");
+        assert_eq!(config.schema_name, "egoradar.ConfigHeader.v2+u8");
 
         let counts = count_by_topic(&rep.messages);
         assert_eq!(counts["/egoradar/radar0/cube"], 20);
@@ -782,16 +782,16 @@ fn bad_messages_and_channels_are_refused() {
         cube
     );
     let mut other = ChannelSpec::for_topic::<Cube>("radar0");
-    other.header_size = 72;
+    other.header_size = 80;
     assert!(matches!(
         r.add_channel(&other),
         Err(RecorderError::BadChannel { .. })
     ));
-    let e = r.write(cube, 0, 0, 0, &[0; 63], &[0; 8]).unwrap_err();
+    let e = r.write(cube, 0, 0, 0, &[0; 71], &[0; 8]).unwrap_err();
     assert!(matches!(e, RecorderError::BadMessage { .. }), "{e}");
     assert!(e.to_string().contains("recording.mcap"), "{e}");
-    assert!(r.write(cube, 0, 0, 0, &[0; 64], &[0; 6]).is_err());
-    r.write(cube, 0, 0, 0, &[0; 64], &[]).unwrap();
+    assert!(r.write(cube, 0, 0, 0, &[0; 72], &[0; 6]).is_err());
+    r.write(cube, 0, 0, 0, &[0; 72], &[]).unwrap();
     let bogus = {
         let mut r2 = Recorder::create(&dir.path().join("b"), small_cfg(), BTreeMap::new()).unwrap();
         r2.add_channel(&ChannelSpec::for_topic::<Cube>("a"))
@@ -800,7 +800,7 @@ fn bad_messages_and_channels_are_refused() {
             .unwrap()
     };
     assert!(matches!(
-        r.write(bogus, 0, 0, 0, &[0; 64], &[]),
+        r.write(bogus, 0, 0, 0, &[0; 72], &[]),
         Err(RecorderError::UnknownChannel { .. })
     ));
     assert!(Recorder::create(
