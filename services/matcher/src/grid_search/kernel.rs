@@ -38,7 +38,8 @@
 //! reference to 1e-9); the search runs `f32` (the tests show it picks the reference's cell),
 //! with AVX-512 or AVX2 + FMA for the per-sample rotation block when the CPU has them.
 
-use super::{fast_atan2, Acc, Rot, Samples, View};
+use super::scan::fast_atan2;
+use super::search::{Acc, Rot, Samples, View};
 use std::ops::{Add, AddAssign, Mul, Sub};
 
 /// Rotations scored together per pass over the samples.
@@ -839,7 +840,7 @@ mod avx512 {
     ///
     /// # Safety
     /// AVX-512F + FMA; `sc` prepared for `s`, `sc.line` at least `stride + 2·16` long, and
-    /// the grid padded by [`GRID_PAD`](super::super::GRID_PAD) ≥ 48 floats.
+    /// the grid padded by [`GRID_PAD`](super::super::scan::GRID_PAD) ≥ 48 floats.
     #[target_feature(enable = "avx512f,avx2,fma")]
     unsafe fn block<const NV: usize>(
         v: &View,
@@ -849,7 +850,7 @@ mod avx512 {
         sc: &mut Scratch<f32>,
     ) -> Sums<f32> {
         const { assert!(NV * W <= BLOCK) };
-        const { assert!(super::super::GRID_PAD >= 3 * W) };
+        const { assert!(super::super::scan::GRID_PAD >= 3 * W) };
         let mut sums = Sums::<f32>::new();
         let zero = _mm512_setzero_ps();
         let one = _mm512_set1_ps(1.0);
