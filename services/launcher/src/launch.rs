@@ -29,7 +29,7 @@ const RESTART_KEYS: &[&str] = &[
 ];
 const TOP_KEYS: &[&str] = &["launch", "process"];
 /// Keys of a process table read by the launcher; all others go to the service.
-pub const PROCESS_RESERVED_KEYS: &[&str] = &["service", "after", "restart"];
+pub const PROCESS_RESERVED_KEYS: &[&str] = &["service", "after", "restart", "nice"];
 /// Process names that would make `--set` ambiguous (`launch.x=` sets `[launch]`).
 const RESERVED_PROCESS_NAMES: &[&str] = &["launch", "process"];
 /// Upper bound for every duration in a launch file; also keeps
@@ -141,8 +141,12 @@ pub struct ProcessSpec {
     /// Processes that must be ready before this one starts.
     pub after: Vec<String>,
     pub restart: RestartPolicy,
+    /// Scheduling niceness (`nice`, -20..=19; 0 = the launcher's): a sink off the pose
+    /// path (the recorder, the evaluator) at 10 yields the cores to the stages a pose waits
+    /// for, where two cores are all there is.
+    pub nice: i32,
     /// The service's own configuration: the process table without
-    /// `service`, `after` and `restart`.
+    /// `service`, `after`, `restart` and `nice`.
     pub config: toml::Table,
 }
 
@@ -712,6 +716,26 @@ fn parse_process(
         None => default_restart.clone(),
     };
 
+    let nice = match table.get("nice") {
+        Some(v) => {
+            let path = [K("process"), K(name), K("nice")];
+            match v.as_integer() {
+                Some(n) if (-20..=19).contains(&n) => n as i32,
+                _ => {
+                    return Err(invalid(
+                        loc,
+                        &path,
+                        format!(
+                            "expected a niceness from -20 to 19 (10: off the pose path), got {}",
+                            describe(v)
+                        ),
+                    ))
+                }
+            }
+        }
+        None => 0,
+    };
+
     let config: toml::Table = table
         .iter()
         .filter(|(k, _)| !PROCESS_RESERVED_KEYS.contains(&k.as_str()))
@@ -723,6 +747,7 @@ fn parse_process(
         service,
         after,
         restart,
+        nice,
         config,
     })
 }

@@ -928,6 +928,7 @@ impl Supervisor<'_> {
         #[cfg(target_os = "linux")]
         {
             let launcher = nix::unistd::getpid();
+            let nice = p.spec.nice;
             // SAFETY: only async-signal-safe syscalls between fork and exec.
             // If the launcher dies (even by SIGKILL) its children get SIGTERM
             // instead of running on unsupervised. The signal follows the
@@ -938,6 +939,10 @@ impl Supervisor<'_> {
                     if nix::unistd::getppid() != launcher {
                         // The launcher died before the line above took effect.
                         return Err(std::io::Error::other("the launcher is gone"));
+                    }
+                    // setpriority is async-signal-safe; who = 0 is this child.
+                    if nice != 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                        return Err(std::io::Error::last_os_error());
                     }
                     Ok(())
                 });

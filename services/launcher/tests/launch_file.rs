@@ -558,3 +558,28 @@ fn heartbeat_timeouts_default_merge_override_and_are_checked() {
         "{e}"
     );
 }
+
+#[test]
+fn nice_lowers_a_process_and_a_bad_value_is_refused_naming_the_field() {
+    let l = parse(
+        "[launch]\nname = \"m\"\n[process.recorder]\nnice = 10\n[process.dsp]\n",
+        &[],
+    )
+    .unwrap();
+    assert_eq!(l.process("recorder").unwrap().nice, 10);
+    assert!(!l.process("recorder").unwrap().config.contains_key("nice"));
+    assert_eq!(
+        l.process("dsp").unwrap().nice,
+        0,
+        "the launcher's by default"
+    );
+    for bad in ["25", "-21", "\"low\"", "1.5"] {
+        let e = parse(
+            &format!("[launch]\nname = \"m\"\n[process.recorder]\nnice = {bad}\n"),
+            &[],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("process.recorder.nice"), "{e}");
+        assert_eq!(line_of(&e), Some(4), "{e}");
+    }
+}

@@ -27,6 +27,7 @@ run_s = 0.3
 [process.b]
 service = "dsp"
 after = ["a"]
+nice = 10
 mode = "exit0"
 expect_ready = "a"
 run_s = 0.1
@@ -58,7 +59,7 @@ x = 1
     assert_eq!(cfg["alpha"]["x"].as_integer(), Some(2));
     assert_eq!(cfg["points"][1]["r"].as_float(), Some(2.0));
     assert_eq!(&cfg, &l.process("b").unwrap().config);
-    assert!(!cfg.contains_key("after"));
+    assert!(!cfg.contains_key("after") && !cfg.contains_key("nice"));
 
     let log = std::fs::read_to_string(run_dir.join("logs/b.log")).unwrap();
     let ready = run_dir.join("run/b.ready");
@@ -70,6 +71,14 @@ x = 1
         "{log}"
     );
     assert!(log.contains("done"), "stdout goes to the log: {log}");
+    // `nice = 10`: ten steps below the launcher (a), at most 19.
+    let niceness = |log: &str| -> i32 {
+        let line = log.lines().find_map(|l| l.strip_prefix("niceness="));
+        line.and_then(|n| n.trim().parse().ok())
+            .unwrap_or_else(|| panic!("{log}"))
+    };
+    let log_a = std::fs::read_to_string(run_dir.join("logs/a.log")).unwrap();
+    assert_eq!(niceness(&log), (niceness(&log_a) + 10).min(19), "{log}");
     assert!(log.contains("exited with exit code 0"), "{log}");
     assert_eq!(lines(&run_dir.join("starts.txt")), ["a", "b"]);
 
