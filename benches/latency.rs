@@ -4,7 +4,8 @@
 //!
 //! `cargo bench --bench latency` (release). Options: `--seconds S` measured per run (default
 //! 20, after a 3 s warm-up), `--radar wheelchair|iwr1443` (default both), `--load idle|busy`
-//! (default both).
+//! (default both), `--set process.key=value` (repeatable: passed to every launch, e.g.
+//! `--set recorder.nice=0` to compare with the recorder at the pose path's priority).
 //!
 //! The runs, each with `capture.pacing=live` and otherwise as the launch file has it (recorder
 //! with Foxglove channels, evaluator):
@@ -168,6 +169,7 @@ impl TopicVisitor for Subscribe<'_> {
 
 struct Args {
     seconds: f64,
+    sets: Vec<String>,
     radars: Vec<&'static Case>,
     loads: Vec<bool>,
 }
@@ -175,6 +177,7 @@ struct Args {
 fn args() -> Result<Args> {
     let mut a = Args {
         seconds: 20.0,
+        sets: Vec::new(),
         radars: vec![&WHEELCHAIR, &IWR1443],
         loads: vec![false, true],
     };
@@ -183,6 +186,7 @@ fn args() -> Result<Args> {
         let mut value = || it.next().with_context(|| format!("{arg} needs a value"));
         match arg.as_str() {
             "--seconds" => a.seconds = value()?.parse().context("--seconds")?,
+            "--set" => a.sets.push(value()?),
             "--radar" => {
                 a.radars = match value()?.as_str() {
                     "wheelchair" => vec![&WHEELCHAIR],
@@ -219,7 +223,7 @@ fn main() -> Result<()> {
                 verdicts.len(),
                 if busy { "busy" } else { "idle" }
             ));
-            let (ages, cpu) = measure(root, case, &run, args.seconds, busy)?;
+            let (ages, cpu) = measure(root, case, &run, args.seconds, busy, &args.sets)?;
             let p99 = print_table(case, &ages, &cpu);
             verdicts.push((case.name, load, p99, case.target_ms));
         }
@@ -251,6 +255,7 @@ fn measure(
     run_dir: &Path,
     seconds: f64,
     busy: bool,
+    extra_sets: &[String],
 ) -> Result<(Ages, BTreeMap<String, f64>)> {
     let domain = format!("eglat{}_{}_", std::process::id(), run_dir_tag(run_dir));
     let mut sets = vec!["capture.pacing=live".to_string()];
@@ -265,6 +270,7 @@ fn measure(
         sets.push(format!("capture.rf={}", file("radar.toml")));
         sets.push(format!("capture.ground_truth={}", file("groundtruth.tum")));
     }
+    sets.extend(extra_sets.iter().cloned());
     let stop = Arc::new(AtomicBool::new(false));
     let spinner = busy.then(|| {
         let stop = Arc::clone(&stop);
