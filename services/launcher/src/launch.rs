@@ -29,7 +29,7 @@ const RESTART_KEYS: &[&str] = &[
 ];
 const TOP_KEYS: &[&str] = &["launch", "process"];
 /// Keys of a process table read by the launcher; all others go to the service.
-pub const PROCESS_RESERVED_KEYS: &[&str] = &["service", "after", "restart"];
+pub const PROCESS_RESERVED_KEYS: &[&str] = &["service", "after", "restart", "enabled"];
 /// Process names that would make `--set` ambiguous (`launch.x=` sets `[launch]`).
 const RESERVED_PROCESS_NAMES: &[&str] = &["launch", "process"];
 /// Upper bound for every duration in a launch file; also keeps
@@ -619,14 +619,29 @@ fn validate(
     }
 
     let mut specs = Vec::with_capacity(names.len());
+    let mut disabled = Vec::new();
     for name in &names {
-        specs.push(parse_process(
+        let spec = parse_process(
             name,
             &processes[name.as_str()],
             &default_restart,
             known_services,
             loc,
-        )?);
+        )?;
+        if process_enabled(name, &processes[name.as_str()], loc)? {
+            specs.push(spec);
+        } else {
+            disabled.push(spec.name);
+        }
+    }
+    // A process that is off is not waited for: `after = ["bridge"]` holds only while it is on.
+    for spec in &mut specs {
+        spec.after.retain(|dep| !disabled.contains(dep));
+    }
+    if specs.is_empty() {
+        return Err(LaunchError::NoProcesses {
+            at: loc.at(&[K("process")]),
+        });
     }
 
     let order = start_order(&specs, loc)?;
@@ -641,6 +656,20 @@ fn validate(
         source_text,
         origin: loc.file.to_owned(),
     })
+}
+
+/// A process's `enabled` key (default `true`): an optional process (the Zenoh bridge) is
+/// written into a launch file off and turned on with `--set <name>.enabled=true`.
+fn process_enabled(name: &str, value: &toml::Value, loc: &Locator) -> Result<bool, LaunchError> {
+    match value.as_table().and_then(|t| t.get("enabled")) {
+        None => Ok(true),
+        Some(toml::Value::Boolean(b)) => Ok(*b),
+        Some(v) => Err(invalid(
+            loc,
+            &[K("process"), K(name), K("enabled")],
+            format!("expected true or false, got {}", describe(v)),
+        )),
+    }
 }
 
 fn parse_process(

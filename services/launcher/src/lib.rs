@@ -22,6 +22,8 @@
 //! after = []                        # optional: start only once these are ready
 //! restart = { max_restarts = 5 }    # optional, merged over [launch.restart];
 //!                                   # `restart = "always"` sets only the policy
+//! enabled = true                    # optional: `false` leaves the process out (and out
+//!                                   # of every `after`); `--set recorder.enabled=true`
 //! topics = ["cube", "config"]       # everything else is the service's own configuration
 //! ```
 //!

@@ -558,3 +558,32 @@ fn heartbeat_timeouts_default_merge_override_and_are_checked() {
         "{e}"
     );
 }
+
+#[test]
+fn a_process_that_is_off_is_left_out_and_not_waited_for() {
+    let text = r#"
+[launch]
+name = "optional"
+[process.recorder]
+[process.bridge]
+service = "recorder"
+enabled = false
+after = ["recorder"]
+[process.capture]
+after = ["recorder", "bridge"]
+"#;
+    let off = parse(text, &[]).unwrap();
+    let names: Vec<_> = off.processes.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["recorder", "capture"]);
+    assert_eq!(off.processes[1].after, ["recorder"]);
+
+    let on = parse(text, &["bridge.enabled=true"]).unwrap();
+    let names: Vec<_> = on.processes.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["recorder", "bridge", "capture"]);
+    assert_eq!(on.processes[2].after, ["recorder", "bridge"]);
+    // `enabled` is the launcher's, not the service's.
+    assert!(!on.processes[1].config.contains_key("enabled"));
+
+    let e = parse(text, &["bridge.enabled=\"yes\""]).unwrap_err();
+    assert!(e.to_string().contains("process.bridge.enabled"), "{e}");
+}
