@@ -1,6 +1,7 @@
 //! Service entry points: each wires one library to its topics and runs as its own process
 //! (`egoradar service <name> --config FILE`, started by the launcher).
 
+mod bridge;
 pub mod capture;
 mod dsp;
 mod evaluator;
@@ -28,6 +29,7 @@ pub const KNOWN_SERVICES: &[&str] = &[
     "optimiser",
     "evaluator",
     "recorder",
+    "bridge",
 ];
 
 pub fn run(name: &str, config: &Path) -> Result<()> {
@@ -43,6 +45,7 @@ pub fn run(name: &str, config: &Path) -> Result<()> {
         "evaluator" => evaluator::run(evaluator::parse(table)?),
         "optimiser" => optimiser::run(optimiser::parse(table)?),
         "recorder" => recorder::run(recorder::parse(table)?),
+        "bridge" => bridge::run(bridge::parse(table)?),
         other => bail!(
             "unknown service `{other}` (known: {})",
             KNOWN_SERVICES.join(", ")
@@ -61,6 +64,7 @@ pub fn validate(name: &str, section: &toml::Table) -> Result<()> {
         "evaluator" => evaluator::parse(section.clone()).map(drop),
         "optimiser" => optimiser::parse(section.clone()).map(drop),
         "recorder" => recorder::parse(section.clone()).map(drop),
+        "bridge" => bridge::parse(section.clone()).map(drop),
         other => bail!(
             "unknown service `{other}` (known: {})",
             KNOWN_SERVICES.join(", ")

@@ -676,6 +676,10 @@ impl<T: Topic> TopicSubscriber<T> {
     pub fn received(&self) -> u64 {
         self.received.get()
     }
+    /// Publishers on the topic now (a topic no process of the pipeline publishes has none).
+    pub fn publishers(&self) -> usize {
+        self._service.dynamic_config().number_of_publishers()
+    }
     /// Messages lost to overflow or drop, from sequence gaps.
     pub fn missed(&self) -> u64 {
         self.missed.get()
