@@ -159,13 +159,19 @@ fn a_python_process_receives_the_poses_over_zenoh() {
     let mut ended = false;
     for (key, encoding, attachment, payload) in received.iter() {
         assert_eq!(key, "egoradar/radar0/odometry");
-        assert!(encoding.contains(Odometry::element_type_name()), "{encoding}");
+        assert!(
+            encoding.contains(Odometry::element_type_name()),
+            "{encoding}"
+        );
         let (h, e) = egoradar_bridge::decode::<Odometry>(encoding, attachment, payload)
             .unwrap_or_else(|err| panic!("{err}"));
         ended |= h.stream.is_end_of_stream();
         steps.extend(e);
     }
-    assert!(ended, "the odometry's end of stream did not reach the Rust peer");
+    assert!(
+        ended,
+        "the odometry's end of stream did not reach the Rust peer"
+    );
     let trajectory = egoradar_types::frames::parse_tum(
         &std::fs::read_to_string(run_dir.join("trajectory.tum")).unwrap(),
     )

@@ -65,7 +65,9 @@ impl<T: Topic> Input for BridgedTopic<T> {
     }
     fn finished(&self) -> bool {
         self.sub.finished()
-            || (self.pipeline_ending.get() && self.sub.received() == 0 && self.sub.publishers() == 0)
+            || (self.pipeline_ending.get()
+                && self.sub.received() == 0
+                && self.sub.publishers() == 0)
     }
 }
 
@@ -168,7 +170,11 @@ pub fn run(settings: Settings) -> Result<()> {
         config.topics.join(", "),
         ctx.sensor,
         config.summary(),
-        if restarted { ", restarted: from now on" } else { "" }
+        if restarted {
+            ", restarted: from now on"
+        } else {
+            ""
+        }
     );
     if config.wait_for_subscribers_s > 0.0 && !restarted {
         let wait = Duration::from_secs_f64(config.wait_for_subscribers_s);

@@ -90,10 +90,7 @@ impl BridgeConfig {
         if self.topics.is_empty() {
             return Err(BridgeError::config(
                 "bridge.topics",
-                format!(
-                    "no topic to bridge (e.g. {})",
-                    DEFAULT_TOPICS.join(", ")
-                ),
+                format!("no topic to bridge (e.g. {})", DEFAULT_TOPICS.join(", ")),
             ));
         }
         for (i, t) in self.topics.iter().enumerate() {
@@ -187,7 +184,11 @@ impl BridgeConfig {
         };
         set(&mut c, "mode", json(self.mode.name().into()))?;
         set(&mut c, "listen/endpoints", json(self.listen.clone().into()))?;
-        set(&mut c, "connect/endpoints", json(self.connect.clone().into()))?;
+        set(
+            &mut c,
+            "connect/endpoints",
+            json(self.connect.clone().into()),
+        )?;
         set(
             &mut c,
             "scouting/multicast/enabled",
@@ -241,7 +242,14 @@ mod tests {
         let c = parse("").unwrap();
         assert_eq!(
             c.topics,
-            ["trajectory", "odometry", "tracks", "detections", "health", "loop_closure"]
+            [
+                "trajectory",
+                "odometry",
+                "tracks",
+                "detections",
+                "health",
+                "loop_closure"
+            ]
         );
         assert!(!c.bridges_cubes());
         assert_eq!(c.mode, Mode::Peer);
@@ -252,10 +260,7 @@ mod tests {
         let z = c.zenoh_config().unwrap();
         let text = format!("{z}");
         assert!(text.contains("127.0.0.1:7447"), "{text}");
-        assert_eq!(
-            z.get_json("scouting/multicast/enabled").unwrap(),
-            "false"
-        );
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(z.get_json("mode").unwrap(), "\"peer\"");
     }
 
@@ -277,18 +282,33 @@ mod tests {
         for (text, field) in [
             (r#"topics = []"#, "bridge.topics:"),
             (r#"topics = ["trajectory", "poses"]"#, "bridge.topics[1]:"),
-            (r#"topics = ["trajectory", "trajectory"]"#, "bridge.topics[1]:"),
+            (
+                r#"topics = ["trajectory", "trajectory"]"#,
+                "bridge.topics[1]:",
+            ),
             (r#"listen = ["udp/127.0.0.1:7447"]"#, "bridge.listen[0]:"),
             (r#"listen = ["tcp/127.0.0.1"]"#, "bridge.listen[0]:"),
             (r#"listen = ["127.0.0.1:7447"]"#, "bridge.listen[0]:"),
-            (r#"connect = ["tcp/127.0.0.1:7447", "quic/x:1"]"#, "bridge.connect[1]:"),
+            (
+                r#"connect = ["tcp/127.0.0.1:7447", "quic/x:1"]"#,
+                "bridge.connect[1]:",
+            ),
             (r#"mode = "client""#, "bridge.connect:"),
             (r#"mode = "router""#, "bridge:"),
-            (r#"mode = "client"
-connect = ["tcp/127.0.0.1:7447"]"#, "bridge.listen:"),
+            (
+                r#"mode = "client"
+connect = ["tcp/127.0.0.1:7447"]"#,
+                "bridge.listen:",
+            ),
             (r#"listen = []"#, "bridge.listen:"),
-            (r#"wait_for_subscribers_s = -1.0"#, "bridge.wait_for_subscribers_s:"),
-            (r#"wait_for_subscribers_s = nan"#, "bridge.wait_for_subscribers_s:"),
+            (
+                r#"wait_for_subscribers_s = -1.0"#,
+                "bridge.wait_for_subscribers_s:",
+            ),
+            (
+                r#"wait_for_subscribers_s = nan"#,
+                "bridge.wait_for_subscribers_s:",
+            ),
             (r#"listn = []"#, "bridge:"),
             (r#"topics = "trajectory""#, "bridge:"),
         ] {
@@ -313,6 +333,9 @@ listen = []
 connect = ["tcp/127.0.0.1:7447"]"#,
         )
         .unwrap();
-        assert_eq!(c.zenoh_config().unwrap().get_json("mode").unwrap(), "\"client\"");
+        assert_eq!(
+            c.zenoh_config().unwrap().get_json("mode").unwrap(),
+            "\"client\""
+        );
     }
 }

@@ -85,9 +85,9 @@ pub struct Bridge {
 impl Bridge {
     /// Open the Zenoh session `config` describes (listening and connecting as it says).
     pub fn open(config: &BridgeConfig) -> Result<Self, BridgeError> {
-        let session = zenoh::open(config.zenoh_config()?)
-            .wait()
-            .map_err(|e| BridgeError::zenoh(format!("opening a session ({})", config.summary()), e))?;
+        let session = zenoh::open(config.zenoh_config()?).wait().map_err(|e| {
+            BridgeError::zenoh(format!("opening a session ({})", config.summary()), e)
+        })?;
         Ok(Self {
             session,
             outlets: Vec::new(),
