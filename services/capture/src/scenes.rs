@@ -119,7 +119,11 @@ pub const FLIGHT_FRAMES: [usize; 3] = [800, 705, 1000];
 /// The seed's frame rate, Hz.
 pub const FLIGHT_FRAME_RATE_HZ: f64 = 5.0;
 /// Aisles visited by each flight, alternately towards +x and -x, ending back at the start.
-pub const FLIGHT_AISLES: [&[usize]; 3] = [&[0, 2, 0, 3], &[0, 1, 2, 3], &[0, 3, 2, 0, 1, 2]];
+/// Like seed 001's flights, each revisits aisles that look like their neighbours: flight 1
+/// flies aisle 0 twice towards +x; flight 2 flies aisle 0 back towards −x and closes on its
+/// start through a loop in the cross aisle; flight 3 flies aisles 0 and 2 twice in the same
+/// direction and aisle 1 once each way. Every flight ends by re-entering aisle 0 at its start.
+pub const FLIGHT_AISLES: [&[usize]; 3] = [&[0, 2, 0, 3], &[0, 1, 2, 0], &[0, 1, 0, 2, 1, 2]];
 
 fn aisle_y(a: usize) -> f64 {
     a as f64 * AISLE_PITCH_M
@@ -238,15 +242,18 @@ pub fn warehouse_scene() -> Result<Scene, SimError> {
 }
 
 /// Waypoints of a flight through the aisles `aisles` (starting in aisle 0 at the rack
-/// entrance heading +x, alternating direction, back to the start at the end).
+/// entrance heading +x, alternating direction, back to the start at the end). A flight whose
+/// last aisle is aisle 0 (flown towards −x) turns back into it through a loop in the cross
+/// aisle (1.2 m from the outer wall, 1.3 m from the rack ends), since the path cannot U-turn.
 pub fn flight_waypoints(aisles: &[usize]) -> Result<Vec<[f64; 2]>, SimError> {
     if aisles.first() != Some(&0)
         || !aisles.len().is_multiple_of(2)
         || aisles.iter().any(|&a| a >= AISLES)
+        || aisles.windows(2).any(|w| w[0] == w[1])
     {
         return Err(SimError::invalid(
             "flight",
-            "a flight starts in aisle 0 and visits an even number of existing aisles",
+            "a flight starts in aisle 0 and visits an even number of existing aisles, never the same one twice in a row",
         ));
     }
     let [xa, xb] = CROSS_AISLE_X;
@@ -258,7 +265,16 @@ pub fn flight_waypoints(aisles: &[usize]) -> Result<Vec<[f64; 2]>, SimError> {
         }
         w.push([to, aisle_y(a)]);
     }
-    if aisles.last() != Some(&0) {
+    if aisles.last() == Some(&0) {
+        // Replace the end in the cross aisle by a loop: on past it, up to the next aisle's
+        // line, back towards the racks and down into aisle 0 heading +x.
+        w.pop();
+        let (x_out, x_in) = (WAREHOUSE_WALLS[0] + 1.2, RACK_X[0] - 1.3);
+        w.push([x_out, aisle_y(0)]);
+        w.push([x_out, aisle_y(1)]);
+        w.push([x_in, aisle_y(1)]);
+        w.push([x_in, aisle_y(0)]);
+    } else {
         w.push([xa, aisle_y(0)]);
     }
     w.push([RACK_X[0], aisle_y(0)]);

@@ -151,7 +151,8 @@ fn flights_are_continuous_with_bounded_yaw_rate_and_clear_of_the_racks() {
             "more than 10 degrees per frame"
         );
         let dt = 0.01;
-        let steps = (path.duration() / dt) as usize;
+        // Short of the end, where the platform stops (and 140.8 s / 0.01 s rounds to the end).
+        let steps = ((path.duration() - 1e-6) / dt) as usize;
         let mut prev = path.pose(0.0);
         let mut yaw_changed = 0.0;
         for i in 1..=steps {
@@ -170,7 +171,7 @@ fn flights_are_continuous_with_bounded_yaw_rate_and_clear_of_the_racks() {
             yaw_changed += dyaw.abs();
             let vel = path.velocity(t);
             assert!(vel.yaw_rate_rps.abs() <= w_max + 1e-12);
-            assert!((vel.vx_mps - v).abs() < 1e-12 && vel.vy_mps == 0.0);
+            assert!((vel.vx_mps - v).abs() < 1e-12 && vel.vy_mps == 0.0, "flight {flight} t {t} {vel:?} v {v}");
             // Velocity agrees with the pose: the finite difference in the body frame.
             let body = prev.between(&p);
             assert!((body.x / dt - v).abs() < 0.01 * v);
