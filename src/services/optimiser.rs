@@ -12,33 +12,22 @@ use egoradar_node::{
     run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
     TopicSubscriber, STATE_DIR,
 };
-use egoradar_optimiser::verify::{verify, Verification, Verified};
-use egoradar_optimiser::{
-    LoopCandidate, LoopDetector, LoopDetectorConfig, Optimiser, OptimiserConfig,
-};
+use egoradar_optimiser::{kind_name, ClosureConfig, LoopCloser};
 use egoradar_recorder::{Journal, JournalRecord};
 use egoradar_types::frames::format_tum;
 use egoradar_types::msg::{
-    DescriptorHeader, Detection, DetectionsHeader, LoopClosure, OdometryHeader, OdometryStep,
-    PoseStamped, FLAG_INVALID, FRAME_MAP,
+    DescriptorHeader, Detection, DetectionsHeader, OdometryHeader, OdometryStep, PoseStamped,
+    FLAG_INVALID, FRAME_MAP,
 };
 use egoradar_types::topics::{Descriptor, Keypoints, LoopClosures, Odometry, Trajectory};
-use egoradar_types::Se2;
-use serde::Deserialize;
-use std::collections::HashMap;
 
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct OptimiserSection {
-    pub loops: LoopDetectorConfig,
-    pub graph: OptimiserConfig,
-    pub verification: Verification,
-}
+/// The optimiser's section: `loops` (seed 001's rule), `verification` (its ICP check),
+/// `place` (the place detector, both directions, and its registration), `graph`.
+pub type OptimiserSection = ClosureConfig;
 
 pub fn parse(section: toml::Table) -> Result<OptimiserSection> {
     let s: OptimiserSection = section.try_into().context("optimiser configuration")?;
-    LoopDetector::new(s.loops)?;
-    s.verification.validate().map_err(anyhow::Error::msg)?;
+    s.validate()?;
     Ok(s)
 }
 
@@ -63,13 +52,7 @@ pub fn run(settings: OptimiserSection) -> Result<()> {
         // closure grows the samples by powers of two as the run grows.
         trajectory: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 256)?,
         loops_out: TopicPublisher::new(&node, &ctx.sensor, ctx.pacing, 1)?,
-        detector: LoopDetector::new(settings.loops)?,
-        graph: Optimiser::new(settings.graph),
-        verification: settings.verification,
-        points: HashMap::new(),
-        pending_descriptors: Vec::new(),
-        candidates: 0,
-        rejected: 0,
+        closer: LoopCloser::new(settings)?,
         accepted: 0,
         last_stamp: 0,
     };
@@ -109,13 +92,7 @@ struct LoopClosing<'a> {
     keypoints: &'a TopicSubscriber<Keypoints>,
     trajectory: TopicPublisher<Trajectory>,
     loops_out: TopicPublisher<LoopClosures>,
-    detector: LoopDetector,
-    graph: Optimiser,
-    verification: Verification,
-    points: HashMap<u64, Vec<[f64; 2]>>,
-    pending_descriptors: Vec<(u64, Vec<f32>)>,
-    candidates: u64,
-    rejected: u64,
+    closer: LoopCloser,
     accepted: u64,
     last_stamp: u64,
 }
@@ -144,13 +121,13 @@ impl Service for LoopClosing<'_> {
             Ok(())
         })?;
         let mut republish = self.close_loops(true)?;
-        if self.graph.optimise_if_needed()?.is_some() {
+        if self.closer.graph_mut().optimise_if_needed()?.is_some() {
             republish = true;
         }
         if republish {
             publish_full(
                 &mut self.trajectory,
-                &self.graph.trajectory(),
+                &self.closer.graph().trajectory(),
                 self.last_stamp,
             )?;
         }
@@ -158,10 +135,18 @@ impl Service for LoopClosing<'_> {
     }
 
     fn finish(&mut self, _why: Ending) -> Result<()> {
-        self.graph.optimise()?;
+        // Close what earlier wakes left waiting.
+        while self.closer.pending() > 0 {
+            let before = self.closer.pending();
+            self.close_loops(true)?;
+            if self.closer.pending() == before {
+                break;
+            }
+        }
+        self.closer.graph_mut().optimise()?;
         publish_full(
             &mut self.trajectory,
-            &self.graph.trajectory(),
+            &self.closer.graph().trajectory(),
             self.last_stamp,
         )?;
         let write = |name: &str, text: String| -> Result<()> {
@@ -170,17 +155,22 @@ impl Service for LoopClosing<'_> {
         };
         write(
             "trajectory.tum",
-            format_tum("map", &self.graph.trajectory_tum()),
+            format_tum("map", &self.closer.graph().trajectory_tum()),
         )?;
-        write("posegraph.g2o", self.graph.to_g2o())?;
+        write("posegraph.g2o", self.closer.graph().to_g2o())?;
         self.trajectory.end_of_stream(self.last_stamp)?;
         self.loops_out.end_of_stream(self.last_stamp)?;
+        let c = self.closer.counts();
         tracing::info!(
-            "{} poses, {} loop closures ({} of {} candidates rejected)",
-            self.graph.len(),
+            "{} poses, {} loop closures; seed rule: {} of {} candidates accepted; places: {} of {} candidates accepted ({} in reverse, {} registered)",
+            self.closer.graph().len(),
             self.accepted,
-            self.rejected,
-            self.candidates
+            c.seed_accepted,
+            c.seed_candidates,
+            c.place_accepted,
+            c.place_candidates,
+            c.reverse_accepted,
+            c.place_registered
         );
         Ok(())
     }
@@ -188,7 +178,7 @@ impl Service for LoopClosing<'_> {
 
 impl LoopClosing<'_> {
     fn take_keypoints(&mut self, h: &DetectionsHeader, kps: &[Detection]) {
-        self.points.insert(
+        self.closer.add_keypoints(
             h.stream.stamp_ns,
             kps.iter().map(|k| [k.x_m as f64, k.y_m as f64]).collect(),
         );
@@ -202,13 +192,13 @@ impl LoopClosing<'_> {
         publish: bool,
     ) -> Result<()> {
         for step in steps {
-            self.graph.add_odometry(step)?;
+            self.closer.add_odometry(step)?;
             self.last_stamp = step.to_stamp_ns;
             if !publish {
                 continue;
             }
-            let latest = self.graph.latest().unwrap_or_default();
-            let index = (self.graph.len() - 1) as u32;
+            let latest = self.closer.graph().latest().unwrap_or_default();
+            let index = (self.closer.graph().len() - 1) as u32;
             self.trajectory.publish_with(step.to_stamp_ns, 1, |th, e| {
                 th.frame = FRAME_MAP;
                 th.first_index = index;
@@ -221,8 +211,7 @@ impl LoopClosing<'_> {
     }
 
     fn take_descriptor(&mut self, h: &DescriptorHeader, d: &[f32]) {
-        self.pending_descriptors
-            .push((h.stream.stamp_ns, d.to_vec()));
+        self.closer.add_descriptor(h.stream.stamp_ns, d.to_vec());
     }
 
     /// Rebuild the graph and the loop history from the journal of an earlier instance: the
@@ -251,7 +240,7 @@ impl LoopClosing<'_> {
                 LOOP => {
                     let (_, lcs) = r.decode::<LoopClosures>().map_err(|e| bad("loop", e))?;
                     for lc in &lcs {
-                        self.graph.add_loop(lc)?;
+                        self.closer.add_loop(lc)?;
                         self.accepted += 1;
                     }
                 }
@@ -259,115 +248,45 @@ impl LoopClosing<'_> {
             }
             self.close_loops(false)?;
         }
-        self.graph.optimise()?;
+        self.closer.graph_mut().optimise()?;
         publish_full(
             &mut self.trajectory,
-            &self.graph.trajectory(),
+            &self.closer.graph().trajectory(),
             self.last_stamp,
         )?;
         tracing::warn!(
             "resumed after a restart: {} poses and {} loop closures from the journal",
-            self.graph.len(),
+            self.closer.graph().len(),
             self.accepted
         );
         Ok(stamps)
     }
 
-    /// Offer the descriptors whose frames are in the graph to the loop detector and, when
-    /// `verify` (not in a replay, whose loops are in the journal), verify its candidates and
-    /// add the true ones to the graph. Returns whether the graph was closed.
+    /// Offer the descriptors whose frames are in the graph to the loop detectors and, when
+    /// `verify` (not in a replay, whose loops are in the journal), verify their candidates and
+    /// add the true ones to the graph (journalled and published). Returns whether the graph
+    /// was closed.
     fn close_loops(&mut self, verify_candidates: bool) -> Result<bool> {
-        // A descriptor joins the history once its frame is in the graph, so loop edges always
-        // find both poses.
-        let ready = self
-            .pending_descriptors
-            .iter()
-            .take_while(|(s, _)| self.graph.vertex_of(*s).is_some())
-            .count();
-        let mut closed = false;
-        let ready: Vec<_> = self.pending_descriptors.drain(..ready).collect();
-        for (stamp, d) in ready {
-            let found: Vec<LoopCandidate> = match self.detector.push(stamp, &d) {
-                Ok(c) if verify_candidates => c,
-                Ok(_) => continue,
-                Err(e) => {
-                    tracing::warn!("descriptor at {stamp}: {e}");
-                    continue;
-                }
-            };
-            for c in found {
-                self.candidates += 1;
-                let (Some(older), Some(newer)) = (
-                    self.points.get(&c.matched_stamp_ns),
-                    self.points.get(&c.query_stamp_ns),
-                ) else {
-                    self.rejected += 1;
-                    continue;
-                };
-                let estimate = match (
-                    self.graph.vertex_of(c.matched_stamp_ns),
-                    self.graph.vertex_of(c.query_stamp_ns),
-                ) {
-                    (Some(a), Some(b)) => {
-                        let v = &self.graph.graph().vertices;
-                        v[a].pose.inverse().compose(&v[b].pose)
-                    }
-                    _ => Se2::IDENTITY,
-                };
-                match verify(older, newer, estimate, &self.verification) {
-                    Ok(Verified {
-                        delta,
-                        covariance,
-                        residual_m: residual,
-                        points: used,
-                    }) => {
-                        let lc = LoopClosure {
-                            from_seq: c.matched as u64,
-                            to_seq: c.query as u64,
-                            from_stamp_ns: c.matched_stamp_ns,
-                            to_stamp_ns: c.query_stamp_ns,
-                            dx_m: delta.x,
-                            dy_m: delta.y,
-                            dyaw_rad: delta.yaw,
-                            covariance,
-                            score: 1.0 - residual / self.verification.max_residual_m,
-                        };
-                        self.graph.add_loop(&lc)?;
-                        let mut header = egoradar_types::msg::LoopClosureHeader::default();
-                        header.stream.stamp_ns = lc.to_stamp_ns;
-                        self.journal.append::<LoopClosures>(LOOP, &header, &[lc])?;
-                        self.loops_out.publish_copy(header, &[lc])?;
-                        self.accepted += 1;
-                        tracing::info!(
-                            "loop {} -> {} (run {}, δ {:.3}) verified with {used} points: ({:.2}, {:.2}, {:.1}°), σ ({:.2} m, {:.2} m, {:.2}°)",
-                            c.matched,
-                            c.query,
-                            c.run_length,
-                            c.similarity,
-                            delta.x,
-                            delta.y,
-                            delta.yaw.to_degrees(),
-                            covariance[0].sqrt(),
-                            covariance[4].sqrt(),
-                            covariance[8].sqrt().to_degrees()
-                        );
-                        // Close it now, so the next candidate is checked against an
-                        // estimate with this drift removed.
-                        self.graph.optimise()?;
-                        closed = true;
-                    }
-                    Err(why) => {
-                        self.rejected += 1;
-                        tracing::info!(
-                            "loop candidate {} -> {} rejected: {why}",
-                            c.matched,
-                            c.query
-                        );
-                    }
-                }
-            }
+        let accepted = self.closer.close(verify_candidates)?;
+        for note in &self.closer.notes {
+            tracing::info!("{note}");
         }
-        Ok(closed)
+        for a in &accepted {
+            let lc = a.closure;
+            let mut header = egoradar_types::msg::LoopClosureHeader::default();
+            header.stream.stamp_ns = lc.to_stamp_ns;
+            self.journal.append::<LoopClosures>(LOOP, &header, &[lc])?;
+            self.loops_out.publish_copy(header, &[lc])?;
+            self.accepted += 1;
+            tracing::info!(
+                "loop closure {} -> {} ({}, run {})",
+                lc.from_seq,
+                lc.to_seq,
+                kind_name(a.kind),
+                a.run_length
+            );
+        }
+        Ok(!accepted.is_empty())
     }
 }
 
@@ -375,9 +294,16 @@ impl Counters for LoopClosing<'_> {
     fn counters(&self, out: &mut Vec<(String, u64)>) {
         self.trajectory.counters(out);
         self.loops_out.counters(out);
-        out.push(("loops.candidates".into(), self.candidates));
-        out.push(("loops.rejected".into(), self.rejected));
+        let c = self.closer.counts();
+        let candidates = c.seed_candidates + c.place_candidates;
+        out.push(("loops.candidates".into(), candidates));
+        out.push((
+            "loops.rejected".into(),
+            candidates.saturating_sub(c.seed_accepted + c.place_accepted),
+        ));
         out.push(("loops.accepted".into(), self.accepted));
+        out.push(("loops.place_accepted".into(), c.place_accepted));
+        out.push(("loops.reverse_accepted".into(), c.reverse_accepted));
     }
 }
 

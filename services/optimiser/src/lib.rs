@@ -7,22 +7,29 @@
 //! - [`g2o`]: reading and writing g2o files (also TORO's, and edge-only ones), and
 //!   [`optimize_g2o`] for the CLI.
 //! - [`init`]: initial guesses by spanning tree and by chordal relaxation.
+//! - [`closure`]: [`LoopCloser`], the loop closing the optimiser process runs: seed 001's rule
+//!   and the place detector (both directions, short runs, geometric verification).
+//! - [`register`]: correlative registration of two point sets over a wide window.
 //! - [`loops`]: incremental loop detection from descriptors (seed 001 §2.4).
 //! - [`optimiser`]: [`Optimiser`], the state the optimiser process drives.
 //! - [`synth`]: synthetic Manhattan-world graphs for tests and benchmarks.
 //! - [`verify`]: loop candidates verified by matching the two frames' keypoints.
 
+pub mod closure;
 pub mod g2o;
 pub mod graph;
 pub mod init;
 pub mod loops;
+pub mod offline;
 pub mod optimiser;
+pub mod register;
 pub mod solver;
 pub mod synth;
 pub mod verify;
 
 use std::path::PathBuf;
 
+pub use closure::{AcceptedLoop, ClosureConfig, ClosureCounts, LoopCloser, LoopKind, PlaceConfig};
 pub use g2o::{
     format_g2o, optimize_g2o, parse_g2o, parse_g2o_graph, read_g2o, read_g2o_graph, write_g2o,
     G2oError, G2oGraph, Report,
@@ -32,6 +39,7 @@ pub use init::{chordal, initialise, spanning_tree, InitMethod, InitReport};
 pub use loops::{
     revisit_precision_recall, LoopCandidate, LoopDetector, LoopDetectorConfig, RevisitScore,
 };
+pub use offline::kind_name;
 pub use optimiser::{Optimiser, OptimiserConfig};
 pub use solver::{
     optimise, Algorithm, KernelStage, RobustKernel, SolveReport, SolverOptions, StageReport,

@@ -32,6 +32,10 @@ pub struct LoopDetectorConfig {
     pub suppress_radius: usize,
     /// Threads for the dot products: 1 sequential, 0 all of rayon's.
     pub threads: usize,
+    /// Also look for runs on the anti-diagonals: frames i, i+1, ... matching j, j−1, ...,
+    /// a place passed again in the reverse direction (needs a descriptor that does not
+    /// depend on the heading, see [`crate::closure`]).
+    pub reverse: bool,
 }
 
 impl Default for LoopDetectorConfig {
@@ -44,6 +48,7 @@ impl Default for LoopDetectorConfig {
             emit_every: 25,
             suppress_radius: 5,
             threads: 1,
+            reverse: false,
         }
     }
 }
@@ -84,6 +89,10 @@ pub struct LoopCandidate {
     /// δ of the pair, and its mean over the run.
     pub similarity: f32,
     pub mean_similarity: f32,
+    /// A run on an anti-diagonal (the place passed in the reverse direction); `offset` is
+    /// then the anti-diagonal's index, `query + matched`.
+    #[serde(default)]
+    pub reverse: bool,
 }
 
 /// δ = 1 − cos(a, b); 1 when either vector is zero or not finite (they match nothing).
@@ -154,6 +163,10 @@ struct Runs {
     sum: Vec<f32>,
     /// Offsets that yielded a candidate recently: (frame, offset).
     recent: VecDeque<(usize, usize)>,
+    /// The same per anti-diagonal, indexed by s = t + j.
+    anti_len: Vec<u32>,
+    anti_sum: Vec<f32>,
+    anti_recent: VecDeque<(usize, usize)>,
 }
 
 impl Runs {
@@ -229,6 +242,78 @@ impl Runs {
         }
         for &(k, _, _) in &kept {
             self.recent.push_back((t, k));
+        }
+        kept
+    }
+
+    /// Update the anti-diagonal runs with frame `t`'s distances (as for [`Self::update`]):
+    /// the run through (t, j) continues the one through (t − 1, j + 1). Returns the
+    /// (anti-diagonal t + j, run length, mean δ) of the runs that yield a candidate now.
+    fn update_anti(
+        &mut self,
+        t: usize,
+        delta: &[f32],
+        cfg: &LoopDetectorConfig,
+    ) -> Vec<(usize, usize, f32)> {
+        let top = t + delta.len();
+        if self.anti_len.len() < top + 1 {
+            self.anti_len.resize(top + 1, 0);
+            self.anti_sum.resize(top + 1, 0.0);
+        }
+        let min_run = cfg.min_run as u32;
+        let mut fire = Vec::new();
+        for (j, &dl) in delta.iter().enumerate() {
+            let s = t + j;
+            let (l, sm) = (&mut self.anti_len[s], &mut self.anti_sum[s]);
+            if dl < cfg.threshold {
+                *l += 1;
+                *sm += dl;
+                if *l >= min_run {
+                    let extra = (*l - min_run) as usize;
+                    let due = if cfg.emit_every == 0 {
+                        extra == 0
+                    } else {
+                        extra.is_multiple_of(cfg.emit_every)
+                    };
+                    if due {
+                        fire.push((s, *l as usize, *sm / *l as f32));
+                    }
+                }
+            } else {
+                *l = 0;
+                *sm = 0.0;
+            }
+        }
+        // The anti-diagonal below t (pairs with j < 0) is gone: its run cannot continue.
+        if let Some(l) = self.anti_len.get_mut(t.wrapping_sub(1)) {
+            *l = 0;
+        }
+        if fire.is_empty() {
+            return fire;
+        }
+        while let Some(&(f, _)) = self.anti_recent.front() {
+            if f + cfg.min_run <= t {
+                self.anti_recent.pop_front();
+            } else {
+                break;
+            }
+        }
+        fire.sort_by(|a, b| b.1.cmp(&a.1).then(a.2.total_cmp(&b.2)));
+        let mut kept: Vec<(usize, usize, f32)> = Vec::new();
+        for (s, l, m) in fire {
+            let near = self
+                .anti_recent
+                .iter()
+                .any(|&(_, rs)| rs != s && rs.abs_diff(s) <= cfg.suppress_radius)
+                || kept
+                    .iter()
+                    .any(|&(ks, _, _)| ks.abs_diff(s) <= cfg.suppress_radius);
+            if !near {
+                kept.push((s, l, m));
+            }
+        }
+        for &(s, _, _) in &kept {
+            self.anti_recent.push_back((t, s));
         }
         kept
     }
@@ -336,13 +421,34 @@ impl LoopDetector {
             }
         }
         let fired = self.runs.update(t, &self.dot, &self.cfg);
+        let fired_anti = if self.cfg.reverse {
+            self.runs.update_anti(t, &self.dot, &self.cfg)
+        } else {
+            Vec::new()
+        };
         if let Some(p) = problem {
             return Err(OptimiserError::Descriptor(p));
         }
-        Ok(fired
+        let mut out: Vec<LoopCandidate> = fired
             .into_iter()
             .map(|(k, l, mean)| self.candidate(t, k, l, mean))
-            .collect())
+            .collect();
+        for (s, l, mean) in fired_anti {
+            // The middle of the run: the newer frame l/2 back, the older l/2 further on.
+            let query = t - l / 2;
+            let matched = s - query;
+            if matched + self.cfg.min_gap > query {
+                continue;
+            }
+            let mut c = self.pair(query, matched, mean);
+            c.offset = s;
+            c.run_start = t + 1 - l;
+            c.run_end = t;
+            c.run_length = l;
+            c.reverse = true;
+            out.push(c);
+        }
+        Ok(out)
     }
 
     /// Record a frame without comparing it with the history, e.g. to restore a saved history
@@ -367,10 +473,17 @@ impl LoopDetector {
     }
 
     fn candidate(&self, t: usize, k: usize, l: usize, mean: f32) -> LoopCandidate {
-        let d = self.cfg.dim;
-        let run_start = t + 1 - l;
         let query = t - l / 2;
-        let matched = query - k;
+        let mut c = self.pair(query, query - k, mean);
+        c.run_start = t + 1 - l;
+        c.run_end = t;
+        c.run_length = l;
+        c
+    }
+
+    /// The candidate pairing frames `query` and `matched` (both recorded).
+    fn pair(&self, query: usize, matched: usize, mean: f32) -> LoopCandidate {
+        let d = self.cfg.dim;
         let a = &self.unit[query * d..(query + 1) * d];
         let b = &self.unit[matched * d..(matched + 1) * d];
         let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
@@ -379,12 +492,13 @@ impl LoopDetector {
             matched,
             query_stamp_ns: self.stamps[query],
             matched_stamp_ns: self.stamps[matched],
-            offset: k,
-            run_start,
-            run_end: t,
-            run_length: l,
+            offset: query - matched,
+            run_start: query,
+            run_end: query,
+            run_length: 1,
             similarity: 1.0 - dot,
             mean_similarity: mean,
+            reverse: false,
         }
     }
 }
@@ -446,6 +560,7 @@ pub fn detect_in_matrix(
                 run_length: l,
                 similarity: matrix[query * n + matched],
                 mean_similarity: mean,
+                reverse: false,
             });
         }
     }

@@ -239,3 +239,43 @@ fn descriptor_precision_and_recall_count_true_revisits_from_ground_truth() {
     // Mismatched inputs are an error, not a panic.
     assert!(revisit_precision_recall(&refs[..10], &poses, 0.1, 20, 0.5, 0.35).is_err());
 }
+
+#[test]
+fn a_reverse_revisit_runs_along_an_anti_diagonal() {
+    // Frames 400..430 pass the places of frames 150..120 again, in the reverse order.
+    let mut descs = sequence(600, None, 8);
+    for k in 0..30 {
+        descs[400 + k] = descs[150 - k].clone();
+    }
+    let c = LoopDetectorConfig {
+        min_run: 10,
+        emit_every: 0,
+        reverse: true,
+        ..cfg()
+    };
+    let mut det = LoopDetector::new(c).unwrap();
+    let mut found = Vec::new();
+    for (i, d) in descs.iter().enumerate() {
+        found.extend(det.push(i as u64, d).unwrap());
+    }
+    assert!(!found.is_empty(), "no loop found");
+    for f in &found {
+        assert!(f.reverse, "{f:?}");
+        assert_eq!(f.query + f.matched, 550, "{f:?}");
+        assert!((400..430).contains(&f.query), "{f:?}");
+        assert_eq!(f.run_length, 10);
+    }
+    assert_eq!(found.len(), 1, "{found:?}");
+    // Without `reverse` the same sequence yields nothing: no sub-diagonal run.
+    let mut det = LoopDetector::new(LoopDetectorConfig {
+        reverse: false,
+        ..c
+    })
+    .unwrap();
+    let n: usize = descs
+        .iter()
+        .enumerate()
+        .map(|(i, d)| det.push(i as u64, d).unwrap().len())
+        .sum();
+    assert_eq!(n, 0);
+}

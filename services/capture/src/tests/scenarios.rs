@@ -171,7 +171,10 @@ fn flights_are_continuous_with_bounded_yaw_rate_and_clear_of_the_racks() {
             yaw_changed += dyaw.abs();
             let vel = path.velocity(t);
             assert!(vel.yaw_rate_rps.abs() <= w_max + 1e-12);
-            assert!((vel.vx_mps - v).abs() < 1e-12 && vel.vy_mps == 0.0, "flight {flight} t {t} {vel:?} v {v}");
+            assert!(
+                (vel.vx_mps - v).abs() < 1e-12 && vel.vy_mps == 0.0,
+                "flight {flight} t {t} {vel:?} v {v}"
+            );
             // Velocity agrees with the pose: the finite difference in the body frame.
             let body = prev.between(&p);
             assert!((body.x / dt - v).abs() < 0.01 * v);
