@@ -344,7 +344,7 @@ impl LoopCloser {
                 }
             }
             let mut place = place;
-            place.sort_by(|a, b| b.run_length.cmp(&a.run_length));
+            place.sort_by_key(|c| std::cmp::Reverse(c.run_length));
             self.counts.place_candidates += place.len() as u64;
             place.truncate(self.cfg.place.max_registrations_per_frame);
             for c in place {

@@ -86,7 +86,7 @@ pub fn parse_sequence(text: &str) -> Result<Vec<Record>, OptimiserError> {
             .collect::<Result<_, _>>()
             .map_err(|_| bad("not a number"))?;
         out.push(match tag {
-            "K" if rest.len() % 2 == 0 => {
+            "K" if rest.len().is_multiple_of(2) => {
                 Record::Keypoints(stamp, rest.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
             }
             "O" if rest.len() == 16 => {
@@ -293,8 +293,10 @@ pub fn score_loops(
     let mut kind = vec![0u8; n]; // 1 same direction, 2 reverse
     for q in 0..n {
         let Some(p) = truth[q] else { continue };
-        for m in 0..q.saturating_sub(cfg.min_gap.saturating_sub(1)) {
-            let Some(o) = truth[m] else { continue };
+        for o in truth[..q.saturating_sub(cfg.min_gap.saturating_sub(1))]
+            .iter()
+            .flatten()
+        {
             if (p.x - o.x).hypot(p.y - o.y) > cfg.radius_m {
                 continue;
             }
