@@ -211,7 +211,7 @@ fn check_endpoint(e: &str) -> Result<(), String> {
     let address = endpoint.address();
     let addr = address.as_str();
     let port = addr.rsplit_once(':').map(|(_, p)| p);
-    if !port.is_some_and(|p| p.parse::<u16>().is_ok()) {
+    if port.is_none_or(|p| p.parse::<u16>().is_err()) {
         return Err("expected tcp/<host>:<port>".to_string());
     }
     Ok(())

@@ -119,7 +119,7 @@ fn overrides_numbers_strings_paths_and_nested() {
             "capture.file=/tmp/x.bin",
             "capture.gain=6.5",
             "capture.count=4",
-            "capture.enabled=true",
+            "capture.noise=true",
             "capture.label=\"quoted\"",
             "recorder.topics=[\"cube\"]",
             "recorder.foo.bar=1",
@@ -140,7 +140,7 @@ fn overrides_numbers_strings_paths_and_nested() {
     assert_eq!(cap.config["file"].as_str(), Some("/tmp/x.bin"));
     assert_eq!(cap.config["gain"].as_float(), Some(6.5));
     assert_eq!(cap.config["count"].as_integer(), Some(4));
-    assert_eq!(cap.config["enabled"].as_bool(), Some(true));
+    assert_eq!(cap.config["noise"].as_bool(), Some(true));
     assert_eq!(cap.config["label"].as_str(), Some("quoted"));
     assert_eq!(cap.config["radar"].as_str(), Some("iwr1443"));
     assert_eq!(cap.config["trajectory"]["kind"].as_str(), Some("circle"));
