@@ -29,13 +29,16 @@ fn wheelchair_launch_records_one_cube_per_frame_and_the_ground_truth() {
     assert_eq!(counts.get("/egoradar/radar0/ground_truth"), Some(&12));
     assert_eq!(counts.get("/egoradar/radar0/config"), Some(&1));
     assert!(counts.get("/egoradar/radar0/health").copied().unwrap_or(0) >= 2);
-    // Every cube is the full 256 x 32 x 12 complex int16 frame behind a 64-byte header.
+    // Every cube is the full 256 x 32 x 12 complex int16 frame behind its header.
     let cube = report
         .messages
         .iter()
         .find(|m| m.topic == "/egoradar/radar0/cube")
         .unwrap();
-    assert_eq!(cube.data.len(), 64 + 256 * 32 * 12 * 4);
+    assert_eq!(
+        cube.data.len(),
+        std::mem::size_of::<egoradar_types::msg::CubeHeader>() + 256 * 32 * 12 * 4
+    );
     check_range_doppler(&report.messages, 12);
     let gt = std::fs::read_to_string(run_dir.join("groundtruth.tum")).unwrap();
     let poses = egoradar_types::frames::parse_tum(&gt).unwrap();
