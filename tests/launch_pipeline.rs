@@ -77,8 +77,9 @@ fn check_range_doppler(messages: &[egoradar_recorder::RecordedMessage], frames: 
     let mut p = Processor::new(&radar, &DspConfig::default()).unwrap();
     let mut mine = vec![0.0f32; p.n_range() * p.n_doppler()];
     for m in [maps[0], maps[frames / 2], maps[frames - 1]] {
-        assert_eq!(m.data.len(), 48 + 256 * 32 * 4);
-        let (h, e) = split(m, 48);
+        let header = size_of::<<RangeDoppler as Topic>::Header>();
+        assert_eq!(m.data.len(), header + 256 * 32 * 4);
+        let (h, e) = split(m, header);
         let (rh, map) = decode_message::<RangeDoppler>(&h, &e).unwrap();
         assert_eq!((rh.n_range, rh.n_doppler, rh.n_channels), (256, 32, 12));
         assert_eq!(rh.stream.count as usize, map.len());
