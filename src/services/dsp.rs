@@ -12,6 +12,8 @@ use egoradar_node::{
 };
 use egoradar_types::msg::DESCRIPTOR_RANGE_HISTOGRAM;
 use egoradar_types::topics::{Cube, Descriptor, Detections, Keypoints, RangeAzimuth, RangeDoppler};
+use egoradar_types::RadarConfig;
+use std::time::{Duration, Instant};
 
 pub struct Settings {
     config: DspConfig,
@@ -61,9 +63,33 @@ struct Dsp<'a> {
     last_stamp: u64,
 }
 
+impl Dsp<'_> {
+    /// A new radar configuration, if one arrived. A restarted DSP can be handed the cubes'
+    /// history before the capture refreshes the latched configuration (it does so once a
+    /// frame), so without a processor it waits for the configuration a while rather than skip
+    /// the cubes that are the restart's gap.
+    fn radar_config_for_waiting_cubes(&self) -> Result<Option<RadarConfig>> {
+        let newest = self.radar_config.poll()?;
+        if newest.is_some() || self.processor.is_some() || !self.cubes.has_samples()? {
+            return Ok(newest);
+        }
+        let deadline = Instant::now() + CONFIG_WAIT;
+        while Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(2));
+            if let Some(radar) = self.radar_config.poll()? {
+                return Ok(Some(radar));
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// How long cubes wait for their radar configuration: several frame periods of the capture.
+const CONFIG_WAIT: Duration = Duration::from_secs(1);
+
 impl Service for Dsp<'_> {
     fn on_wake(&mut self) -> Result<()> {
-        if let Some(radar) = self.radar_config.poll()? {
+        if let Some(radar) = self.radar_config_for_waiting_cubes()? {
             tracing::info!(
                 "radar configuration {} ({:016x}): building the processor",
                 radar.name,

@@ -592,6 +592,13 @@ impl<T: Topic> TopicSubscriber<T> {
         })
     }
 
+    /// Whether samples wait to be drained (without taking them).
+    pub fn has_samples(&self) -> Result<bool> {
+        self.subscriber
+            .has_samples()
+            .map_err(err(format!("cannot look into {}", self.service)))
+    }
+
     /// The event listener to attach to a WaitSet.
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
