@@ -88,6 +88,12 @@ struct Timing {
 }
 
 fn time_fast(p: &mut Processor, cube: &[ComplexI16], frames: usize) -> Timing {
+    time_paced(p, cube, frames, Duration::ZERO)
+}
+
+/// Frames `period` apart (a live radar's 100 ms): caches and the thread pool go cold between
+/// frames, as they do in the pipeline.
+fn time_paced(p: &mut Processor, cube: &[ComplexI16], frames: usize, period: Duration) -> Timing {
     for _ in 0..5 {
         p.process_samples(cube);
     }
@@ -101,6 +107,7 @@ fn time_fast(p: &mut Processor, cube: &[ComplexI16], frames: usize) -> Timing {
     ];
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     for _ in 0..frames {
+        std::thread::sleep(period);
         let t = Instant::now();
         let out = p.process_samples(cube);
         std::hint::black_box(out.detections.len());
@@ -244,6 +251,21 @@ fn main() {
         let mut p = Processor::new(&radar, &cfg).unwrap();
         time_fast(&mut p, &cube, 100).p50
     });
+
+    // Live pacing: one frame every 100 ms, the caches and the pool cold at each.
+    let paced = time_paced(
+        &mut Processor::new(&radar, &cfg).unwrap(),
+        &cube,
+        30,
+        Duration::from_millis(100),
+    );
+    println!(
+        "  paced at 10 Hz: p50 {:.3} ms, p99 {:.3} ms ({:.2}x back to back); stages (median ms) {:.3?}",
+        ms(paced.p50),
+        ms(paced.p99),
+        paced.p50.as_secs_f64() / fast.as_secs_f64(),
+        paced.stage_ms
+    );
 
     // The plain reference: single-threaded, f64, planned-per-call FFTs, Gauss-Jordan,
     // explicit steering, sorted CFAR windows.
