@@ -621,7 +621,9 @@ impl FusedMatching<'_> {
                 Ok(step) => {
                     let twist = fused.twist();
                     self.poses
-                        .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?
+                        .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?;
+                    // The grid search's match of a frame ICP measured, off the pose's path.
+                    fused.catch_up();
                 }
                 Err(e) => {
                     self.errors += 1;

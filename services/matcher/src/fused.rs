@@ -61,6 +61,12 @@ pub struct FusedConfig {
     /// Start ICP from the prediction's translation too (else from constant velocity; the
     /// turn is its start either way).
     pub icp_from_doppler: bool,
+    /// With `icp_first`: when ICP's step agrees with a measured prediction (Doppler and the
+    /// turn), take it without waiting for the grid search, which then matches the frame in
+    /// [`FusedOdometry::catch_up`] (after the pose is out) to keep its scans and keyframes.
+    /// Off: the grid search can still overrule such an ICP step when it lies nearer the
+    /// prediction, at the cost of its whole search on the pose's latency path.
+    pub grid_off_latency_path: bool,
 }
 
 impl Default for FusedConfig {
@@ -77,6 +83,7 @@ impl Default for FusedConfig {
             icp_first: true,
             doppler_into_icp: false,
             icp_from_doppler: true,
+            grid_off_latency_path: true,
         }
     }
 }
@@ -143,6 +150,8 @@ struct Prediction {
     cov: Matrix3<f64>,
     /// Both the translation (Doppler) and the yaw (turn) were measured.
     measured: bool,
+    /// The step's interval, s.
+    dt: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -160,6 +169,8 @@ pub struct FusedOdometry {
     prev_stamp_ns: Option<u64>,
     prev_velocity: Option<RadarVelocity>,
     counts: FusedCounts,
+    /// The grid search's start for the frame it has staged but not matched yet.
+    grid_deferred: Option<Option<Se2>>,
 }
 
 impl FusedOdometry {
@@ -197,6 +208,7 @@ impl FusedOdometry {
             prev_stamp_ns: None,
             prev_velocity: None,
             counts: FusedCounts::default(),
+            grid_deferred: None,
         })
     }
 
@@ -210,8 +222,9 @@ impl FusedOdometry {
         self.counts
     }
 
-    /// One frame; `None` for the first.
+    /// One frame; `None` for the first. Then [`Self::catch_up`] once its pose is out.
     pub fn process(&mut self, f: &FusedFrame) -> Result<Option<FusedOutput>, FusedError> {
+        self.catch_up();
         if let Some(last_ns) = self.prev_stamp_ns.filter(|&p| f.stamp_ns < p) {
             return Err(FusedError::TimeWentBackwards {
                 last_ns,
@@ -249,14 +262,26 @@ impl FusedOdometry {
                 m.cov[(2, 2)] += (self.cfg.icp_turn_sigma_fraction * m.step.yaw).powi(2);
                 m
             });
+        // ICP alone when it agrees with a measured prediction: the grid search is matched
+        // after the pose is out (`catch_up`).
+        let icp_trusted = self.cfg.icp_first
+            && self.cfg.grid_off_latency_path
+            && prediction.is_some_and(|p| {
+                p.measured
+                    && icp.is_some_and(|m| {
+                        self.prior_distance2(&m, &p, prev_velocity.as_ref(), velocity.as_ref())
+                            .is_some_and(|d2| d2 <= self.cfg.max_prior_disagreement_sigma.powi(2))
+                    })
+            });
         let grid = match (self.grid.as_mut(), f.map) {
-            (Some(g), Some((h, power))) => match g.process_from(h, power, f.keypoints, start) {
-                Ok(o) => o
-                    .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
-                    .map(|mut m| {
-                        m.cov *= self.cfg.grid_covariance_scale;
-                        m
-                    }),
+            (Some(g), Some((h, power))) => match g.stage(h, power, f.keypoints) {
+                Ok(()) if icp_trusted => {
+                    self.grid_deferred = Some(start);
+                    None
+                }
+                Ok(()) => {
+                    Self::grid_step(g.match_staged(start), self.cfg.grid_covariance_scale, prev)
+                }
                 Err(e) => {
                     tracing::debug!("grid search skipped a frame: {e}");
                     None
@@ -281,6 +306,55 @@ impl FusedOdometry {
             valid: estimate.is_some(),
         });
         Ok(Some(FusedOutput { odometry, sources }))
+    }
+
+    /// The grid search's match of the frame it staged last, when [`Self::process`] took its
+    /// step without it: keeps its scans and keyframes going. Cheap when nothing waits.
+    pub fn catch_up(&mut self) {
+        if let (Some(start), Some(g)) = (self.grid_deferred.take(), self.grid.as_mut()) {
+            if let Err(e) = g.match_staged(start) {
+                tracing::debug!("grid search (after the pose) failed: {e}");
+            }
+        }
+    }
+
+    /// A grid-search match as a measured step (its covariance scaled), when valid.
+    fn grid_step(
+        out: Result<Option<crate::grid_search::GridMatchOutput>, GridError>,
+        scale: f64,
+        prev: Option<u64>,
+    ) -> Option<Measured> {
+        match out {
+            Ok(o) => o
+                .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
+                .map(|mut m| {
+                    m.cov *= scale;
+                    m
+                }),
+            Err(e) => {
+                tracing::debug!("grid search skipped a frame: {e}");
+                None
+            }
+        }
+    }
+
+    /// Squared Mahalanobis distance of a registration from the prediction, the Doppler
+    /// translation taken at the registration's own yaw rate: with the radar ahead of
+    /// base_link, a turn adds ω × mount to the velocity the radar sees.
+    fn prior_distance2(
+        &self,
+        m: &Measured,
+        prediction: &Prediction,
+        prev_v: Option<&RadarVelocity>,
+        curr_v: Option<&RadarVelocity>,
+    ) -> Option<f64> {
+        let (mut pred, mut pred_cov) = (prediction.step, prediction.cov);
+        if let (Some(p), Some(c)) = (prev_v, curr_v) {
+            let (t, tc) = doppler_translation(&self.mount, p, c, m.step.yaw, prediction.dt);
+            (pred.x, pred.y) = (t[0], t[1]);
+            pred_cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&tc);
+        }
+        mahalanobis2(&m.step, &m.cov, &pred, &pred_cov)
     }
 
     /// The step from the Doppler velocities of the two frames and the measured turn; what
@@ -320,6 +394,7 @@ impl FusedOdometry {
             step,
             cov,
             measured: doppler && turn.is_some(),
+            dt,
         }
     }
 
@@ -336,26 +411,19 @@ impl FusedOdometry {
         dt: f64,
     ) -> (Option<Measured>, StepSources) {
         let gate = self.cfg.max_prior_disagreement_sigma;
-        let (mount, velocities) = (self.mount, prev_v.zip(curr_v));
+        let mut refused = 0;
         let mut agree = |m: Option<Measured>| -> Option<(Measured, f64)> {
             let m = m?;
-            // The Doppler translation at the candidate's own yaw rate: with the radar ahead
-            // of base_link, a turn adds ω × mount to the velocity the radar sees.
-            let (mut pred, mut pred_cov) = (prediction.step, prediction.cov);
-            if let Some((p, c)) = &velocities {
-                let (t, tc) = doppler_translation(&mount, p, c, m.step.yaw, dt);
-                (pred.x, pred.y) = (t[0], t[1]);
-                pred_cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&tc);
-            }
-            let d2 = mahalanobis2(&m.step, &m.cov, &pred, &pred_cov)?;
+            let d2 = self.prior_distance2(&m, &prediction, prev_v.as_ref(), curr_v.as_ref())?;
             if d2 <= gate * gate {
                 Some((m, d2))
             } else {
-                self.counts.refused += 1;
+                refused += 1;
                 None
             }
         };
         let (icp, grid) = (agree(icp), agree(grid));
+        self.counts.refused += refused;
         let mut sources = StepSources {
             icp: icp.is_some(),
             grid: grid.is_some(),

@@ -111,6 +111,9 @@ pub struct GridOdometry {
     prev: Option<Scan>,
     spare: Option<Scan>,
     prev_keypoints: Vec<Detection>,
+    /// A frame loaded by [`GridOdometry::stage`], not yet matched, and its keypoints.
+    staged: Option<Scan>,
+    staged_keypoints: Vec<Detection>,
     /// Doppler velocity of the previous frame (radar frame), when it had one.
     prev_velocity: Option<RadarVelocity>,
     doppler_fused: u64,
@@ -150,6 +153,8 @@ impl GridOdometry {
             prev: None,
             spare: None,
             prev_keypoints: Vec::new(),
+            staged: None,
+            staged_keypoints: Vec::new(),
             prev_velocity: None,
             doppler_fused: 0,
             keyframes: KeyframeChain::default(),
@@ -193,6 +198,20 @@ impl GridOdometry {
         keypoints: &[Detection],
         prior: Option<Se2>,
     ) -> Result<Option<GridMatchOutput>, GridError> {
+        self.stage(header, power, keypoints)?;
+        self.match_staged(prior)
+    }
+
+    /// Load a frame (its map into a scan buffer, its keypoints) for [`Self::match_staged`]:
+    /// the cheap half of [`Self::process_from`], so that a caller can match it later, e.g.
+    /// after it has published what it did not need the match for. A frame staged and not
+    /// matched is replaced by the next one staged.
+    pub fn stage(
+        &mut self,
+        header: &RangeAzimuthHeader,
+        power: &[f32],
+        keypoints: &[Detection],
+    ) -> Result<(), GridError> {
         let stamp = header.stream.stamp_ns;
         if let Some(prev) = &self.prev {
             if stamp < prev.stamp_ns {
@@ -203,7 +222,8 @@ impl GridOdometry {
             }
         }
         // Load into the spare scan: steady state reuses its buffers.
-        let curr = match self.spare.take() {
+        let spare = self.staged.take().or_else(|| self.spare.take());
+        let curr = match spare {
             Some(mut s) => match s.load_message(header, power, self.mount, &self.cfg.grid) {
                 Ok(()) => s,
                 Err(e) => {
@@ -213,16 +233,33 @@ impl GridOdometry {
             },
             None => Scan::from_message(header, power, self.mount, &self.cfg.grid)?,
         };
+        self.staged = Some(curr);
+        self.staged_keypoints.clear();
+        self.staged_keypoints.extend_from_slice(keypoints);
+        Ok(())
+    }
+
+    /// Match the staged frame against the last one (see [`Self::process_from`]); `None` for
+    /// the first frame or when nothing is staged.
+    pub fn match_staged(
+        &mut self,
+        prior: Option<Se2>,
+    ) -> Result<Option<GridMatchOutput>, GridError> {
+        let Some(curr) = self.staged.take() else {
+            return Ok(None);
+        };
+        let keypoints = std::mem::take(&mut self.staged_keypoints);
         let velocity = if self.cfg.doppler.enabled {
-            doppler_velocity(keypoints, &self.cfg.doppler)
+            doppler_velocity(&keypoints, &self.cfg.doppler)
         } else {
             None
         };
         let Some(prev) = self.prev.take() else {
             self.prev = Some(curr);
             self.prev_keypoints.clear();
-            self.prev_keypoints.extend_from_slice(keypoints);
+            self.prev_keypoints.extend_from_slice(&keypoints);
             self.prev_velocity = velocity;
+            self.staged_keypoints = keypoints;
             return Ok(None);
         };
         let dt = (curr.stamp_ns - prev.stamp_ns) as f64 * 1e-9;
@@ -256,14 +293,15 @@ impl GridOdometry {
         if !grid.is_valid() {
             self.keyframes.reset();
         } else if self.cfg.keyframe.enabled {
-            estimate.step = self.keyframe_step(&curr, keypoints, grid.step, &grid.covariance);
+            estimate.step = self.keyframe_step(&curr, &keypoints, grid.step, &grid.covariance);
         }
         let odometry = self.odo.integrate(&estimate);
         self.spare = Some(prev);
         self.prev = Some(curr);
         self.prev_keypoints.clear();
-        self.prev_keypoints.extend_from_slice(keypoints);
+        self.prev_keypoints.extend_from_slice(&keypoints);
         self.prev_velocity = velocity;
+        self.staged_keypoints = keypoints;
         Ok(Some(GridMatchOutput { odometry, grid }))
     }
 
