@@ -221,6 +221,14 @@ impl FusedOdometry {
     pub fn counts(&self) -> FusedCounts {
         self.counts
     }
+    /// The grid search's own odometry (`None` with the grid search off).
+    pub fn grid_odometry(&self) -> Option<&Odometry> {
+        self.grid.as_ref().map(|g| g.odometry())
+    }
+    /// Whether the grid search has a frame staged whose match [`Self::catch_up`] will run.
+    pub fn grid_behind(&self) -> bool {
+        self.grid_deferred.is_some()
+    }
 
     /// One frame; `None` for the first. Then [`Self::catch_up`] once its pose is out.
     pub fn process(&mut self, f: &FusedFrame) -> Result<Option<FusedOutput>, FusedError> {
@@ -660,6 +668,117 @@ mod tests {
         }
         let c = fused.counts();
         assert_eq!((c.icp, c.prediction, c.fallback), (7, 4, 0), "{c:?}");
+    }
+
+    /// The drive of [`frame_inputs`] with range-azimuth maps of the same pillars rendered for
+    /// the grid search, through the fused odometry with the grid search deferred or not: the
+    /// same poses (ICP agrees with the measured prediction on every step, so the grid search
+    /// does not vote), the pose out before the grid search has matched its frame, and after
+    /// `catch_up` the grid search exactly where it is when matched inline.
+    #[test]
+    fn the_grid_search_matches_off_the_pose_path_when_icp_agrees_and_ends_where_it_would_inline() {
+        use crate::grid_search::synthetic::{Blob, Psf, Scene};
+        use crate::grid_search::{AzimuthGrid, ScanGeometry};
+        use egoradar_types::msg::{StreamHeader, AZIMUTH_GRID_UNIFORM_ANGLE};
+        let (v, w, dt) = (1.0, 0.3, 0.1);
+        let g = ScanGeometry::new(
+            200,
+            121,
+            0.08,
+            AzimuthGrid::UniformAngle {
+                first_rad: -60f64.to_radians(),
+                step_rad: 1f64.to_radians(),
+            },
+        )
+        .unwrap();
+        let scene = Scene {
+            blobs: (0..14)
+                .map(|i| Blob {
+                    x_m: 2.0 + 1.3 * i as f64,
+                    y_m: if i % 2 == 0 { 1.6 } else { -1.9 },
+                    z_m: 0.0,
+                    power: 1e6,
+                })
+                .collect(),
+            psf: Psf {
+                range_sigma_m: 0.09,
+                azimuth_sigma_rad: 2f64.to_radians(),
+            },
+            noise_power: 1.0,
+        };
+        let run = |deferred: bool| {
+            let cfg = FusedConfig {
+                grid_off_latency_path: deferred,
+                ..FusedConfig::default()
+            };
+            let mut fused = FusedOdometry::new(cfg, Se2::IDENTITY).unwrap();
+            let (mut poses, mut behind) = (Vec::new(), Vec::new());
+            let mut power = Vec::new();
+            for k in 0..10u32 {
+                let (tracks, detections) = frame_inputs(k, v, w, dt);
+                let stamp = k as u64 * 100_000_000;
+                let mut pose = Se2::IDENTITY;
+                for _ in 0..k {
+                    pose = pose.compose(&arc_step(v, w, dt));
+                }
+                scene.render(&g, Se2::IDENTITY, pose, k as u64, &mut power);
+                let header = RangeAzimuthHeader {
+                    stream: StreamHeader {
+                        stamp_ns: stamp,
+                        count: power.len() as u32,
+                        ..StreamHeader::default()
+                    },
+                    n_range: 200,
+                    n_azimuth: 121,
+                    range_bin_m: 0.08,
+                    azimuth_grid: AZIMUTH_GRID_UNIFORM_ANGLE,
+                    azimuth_first: -60f32.to_radians(),
+                    azimuth_step: 1f32.to_radians(),
+                };
+                let keypoints = scene.keypoints(&g, Se2::IDENTITY, pose);
+                let out = fused
+                    .process(&FusedFrame {
+                        stamp_ns: stamp,
+                        tracks: &tracks,
+                        turn: (k > 0).then(|| MeasuredTurn {
+                            since_stamp_ns: stamp - 100_000_000,
+                            yaw_rad: w * dt,
+                        }),
+                        detections: &detections,
+                        map: Some((&header, &power)),
+                        keypoints: &keypoints,
+                    })
+                    .unwrap();
+                behind.push(fused.grid_behind());
+                fused.catch_up();
+                assert!(!fused.grid_behind());
+                if let Some(o) = out {
+                    poses.push((o.odometry.pose, o.sources));
+                }
+            }
+            (poses, behind, fused.grid_odometry().unwrap().pose())
+        };
+        let (inline, inline_behind, inline_grid) = run(false);
+        let (deferred, deferred_behind, deferred_grid) = run(true);
+        assert_eq!(inline, deferred, "the same poses either way");
+        assert!(inline.iter().all(|(_, s)| s.icp && !s.grid), "{inline:?}");
+        assert!(inline_behind.iter().all(|b| !b));
+        // Frame 0 has no step (nothing to defer); every later one is ICP's, measured.
+        assert!(!deferred_behind[0]);
+        assert!(
+            deferred_behind[1..].iter().all(|&b| b),
+            "{deferred_behind:?}"
+        );
+        assert_eq!(
+            inline_grid, deferred_grid,
+            "the grid search where it would be"
+        );
+        // And it did follow the drive: 9 steps along the arc.
+        let truth = (0..9).fold(Se2::IDENTITY, |p, _| p.compose(&arc_step(v, w, dt)));
+        assert!(
+            (deferred_grid.x - truth.x).hypot(deferred_grid.y - truth.y) < 0.05,
+            "{deferred_grid:?} against {truth:?}"
+        );
     }
 
     #[test]
