@@ -29,7 +29,14 @@ const RESTART_KEYS: &[&str] = &[
 ];
 const TOP_KEYS: &[&str] = &["launch", "process"];
 /// Keys of a process table read by the launcher; all others go to the service.
-pub const PROCESS_RESERVED_KEYS: &[&str] = &["service", "after", "restart", "nice", "enabled"];
+pub const PROCESS_RESERVED_KEYS: &[&str] = &[
+    "service",
+    "after",
+    "restart",
+    "nice",
+    "scheduling",
+    "enabled",
+];
 /// Process names that would make `--set` ambiguous (`launch.x=` sets `[launch]`).
 const RESERVED_PROCESS_NAMES: &[&str] = &["launch", "process"];
 /// Upper bound for every duration in a launch file; also keeps
@@ -145,9 +152,25 @@ pub struct ProcessSpec {
     /// path (the recorder, the evaluator) at 10 yields the cores to the stages a pose waits
     /// for, where two cores are all there is.
     pub nice: i32,
+    /// The Linux scheduling policy (`scheduling`).
+    pub scheduling: Scheduling,
     /// The service's own configuration: the process table without
-    /// `service`, `after`, `restart` and `nice`.
+    /// `service`, `after`, `restart`, `nice` and `scheduling`.
     pub config: toml::Table,
+}
+
+/// A process's scheduling policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Scheduling {
+    /// `"normal"` (SCHED_OTHER), the default, at its `nice`.
+    #[default]
+    Normal,
+    /// `"idle"` (SCHED_IDLE): runs on what the other processes leave, for a sink no pose
+    /// waits for (the recorder). At `nice = 10` its compression of each cube still stretched
+    /// the DSP's tail on two cores; at idle it does not. Under a load that keeps every core
+    /// busy it gets almost nothing and falls behind (live: its buffers overflow and it
+    /// counts what it dropped).
+    Idle,
 }
 
 /// A validated launch file.
@@ -764,6 +787,23 @@ fn parse_process(
         }
         None => 0,
     };
+    let scheduling = match table.get("scheduling") {
+        None => Scheduling::Normal,
+        Some(v) => match v.as_str() {
+            Some("normal") => Scheduling::Normal,
+            Some("idle") => Scheduling::Idle,
+            _ => {
+                return Err(invalid(
+                    loc,
+                    &[K("process"), K(name), K("scheduling")],
+                    format!(
+                        "expected \"normal\" or \"idle\" (SCHED_IDLE: off the pose path), got {}",
+                        describe(v)
+                    ),
+                ))
+            }
+        },
+    };
 
     let config: toml::Table = table
         .iter()
@@ -777,6 +817,7 @@ fn parse_process(
         after,
         restart,
         nice,
+        scheduling,
         config,
     })
 }

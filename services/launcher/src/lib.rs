@@ -87,8 +87,8 @@ mod utc;
 
 pub use error::{LaunchError, Location, Origin};
 pub use launch::{
-    load_launch, parse_launch, LaunchFile, ProcessSpec, RestartMode, RestartPolicy, DEFAULT_SENSOR,
-    MIN_HEARTBEAT_TIMEOUT, PROCESS_RESERVED_KEYS,
+    load_launch, parse_launch, LaunchFile, ProcessSpec, RestartMode, RestartPolicy, Scheduling,
+    DEFAULT_SENSOR, MIN_HEARTBEAT_TIMEOUT, PROCESS_RESERVED_KEYS,
 };
 pub use supervisor::{
     default_run_dir, keep_signal_dispositions, run, ExitRecord, FailureReason, FinalState, Hooks,

@@ -929,6 +929,7 @@ impl Supervisor<'_> {
         {
             let launcher = nix::unistd::getpid();
             let nice = p.spec.nice;
+            let idle = p.spec.scheduling == crate::launch::Scheduling::Idle;
             // SAFETY: only async-signal-safe syscalls between fork and exec.
             // If the launcher dies (even by SIGKILL) its children get SIGTERM
             // instead of running on unsupervised. The signal follows the
@@ -942,6 +943,11 @@ impl Supervisor<'_> {
                     }
                     // setpriority is async-signal-safe; who = 0 is this child.
                     if nice != 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    // sched_setscheduler is async-signal-safe; SCHED_IDLE needs no privilege.
+                    let param = libc::sched_param { sched_priority: 0 };
+                    if idle && libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
                         return Err(std::io::Error::last_os_error());
                     }
                     Ok(())

@@ -1,6 +1,6 @@
 //! Launch-file parsing, overrides, validation errors and start order.
 
-use egoradar_launcher::{parse_launch, LaunchError, Origin, RestartMode};
+use egoradar_launcher::{parse_launch, LaunchError, Origin, RestartMode, Scheduling};
 use std::time::Duration;
 
 const KNOWN: &[&str] = &[
@@ -580,6 +580,28 @@ fn nice_lowers_a_process_and_a_bad_value_is_refused_naming_the_field() {
         )
         .unwrap_err();
         assert!(e.to_string().contains("process.recorder.nice"), "{e}");
+        assert_eq!(line_of(&e), Some(4), "{e}");
+    }
+}
+
+#[test]
+fn an_idle_scheduled_process_is_parsed_and_a_bad_policy_is_refused_naming_the_field() {
+    let l = parse(
+        "[launch]\nname = \"m\"\n[process.recorder]\nscheduling = \"idle\"\n[process.dsp]\n",
+        &[],
+    )
+    .unwrap();
+    let recorder = l.process("recorder").unwrap();
+    assert_eq!(recorder.scheduling, Scheduling::Idle);
+    assert!(!recorder.config.contains_key("scheduling"));
+    assert_eq!(l.process("dsp").unwrap().scheduling, Scheduling::Normal);
+    for bad in ["\"fifo\"", "1", "true"] {
+        let e = parse(
+            &format!("[launch]\nname = \"m\"\n[process.recorder]\nscheduling = {bad}\n"),
+            &[],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("process.recorder.scheduling"), "{e}");
         assert_eq!(line_of(&e), Some(4), "{e}");
     }
 }

@@ -20,6 +20,7 @@ policy = "never"
 
 [process.a]
 service = "recorder"
+scheduling = "idle"
 mode = "exit0"
 ready_delay_s = 0.3
 run_s = 0.3
@@ -79,6 +80,15 @@ x = 1
     };
     let log_a = std::fs::read_to_string(run_dir.join("logs/a.log")).unwrap();
     assert_eq!(niceness(&log), (niceness(&log_a) + 10).min(19), "{log}");
+    // `scheduling = "idle"`: a runs under SCHED_IDLE (5), b under SCHED_OTHER (0).
+    let policy = |log: &str| {
+        log.lines()
+            .find_map(|l| l.strip_prefix("policy="))
+            .map(str::trim)
+            .map(str::to_owned)
+    };
+    assert_eq!(policy(&log_a).as_deref(), Some("5"), "{log_a}");
+    assert_eq!(policy(&log).as_deref(), Some("0"), "{log}");
     assert!(log.contains("exited with exit code 0"), "{log}");
     assert_eq!(lines(&run_dir.join("starts.txt")), ["a", "b"]);
 

@@ -19,6 +19,7 @@ delay=$(get ready_delay_s)
 run_s=$(get run_s)
 echo "start process=$EGORADAR_PROCESS service=$2 sensor=$EGORADAR_SENSOR domain=$EGORADAR_DOMAIN ready=$EGORADAR_READY_FILE"
 echo "niceness=$(nice)"
+awk '/^policy/ {print "policy=" $3}' /proc/$$/sched
 echo "$EGORADAR_PROCESS" >> "$EGORADAR_RUN_DIR/starts.txt"
 for dep in $(get expect_ready); do
   [ -e "$EGORADAR_RUN_DIR/run/$dep.ready" ] || { echo "dependency $dep is not ready" >&2; exit 9; }
