@@ -160,6 +160,25 @@ fn parse_kernel(s: &str) -> Result<egoradar_optimiser::RobustKernel, String> {
     }
 }
 
+/// Which topic of which pipeline: what `topics hz`, `delay` and `echo` share.
+#[derive(clap::Args)]
+struct TopicArgs {
+    /// `trajectory` or `egoradar/radar0/trajectory`
+    topic: String,
+    /// The pipeline's domain (default: the one running pipeline that has the topic)
+    #[arg(long)]
+    domain: Option<String>,
+    /// The sensor of a topic named without its `egoradar/<sensor>/` prefix
+    #[arg(long, default_value = "radar0")]
+    sensor: String,
+}
+
+impl TopicArgs {
+    fn watch(&self, mode: topics_cmd::Mode) -> anyhow::Result<()> {
+        topics_cmd::watch(&self.topic, self.domain.as_deref(), &self.sensor, mode)
+    }
+}
+
 #[derive(Subcommand)]
 enum TopicsCommand {
     /// Every topic of every running pipeline.
@@ -169,12 +188,8 @@ enum TopicsCommand {
     },
     /// Message rate of a topic.
     Hz {
-        /// `cube` or `egoradar/radar0/cube`
-        topic: String,
-        #[arg(long)]
-        domain: Option<String>,
-        #[arg(long, default_value = "radar0")]
-        sensor: String,
+        #[command(flatten)]
+        which: TopicArgs,
         /// Messages in the averaging window
         #[arg(long, default_value_t = 100)]
         window: usize,
@@ -185,12 +200,8 @@ enum TopicsCommand {
     /// Age of each message of a topic as it arrives (now minus its frame's capture time),
     /// like `ros2 topic delay`, with a summary every second.
     Delay {
-        /// `trajectory` or `egoradar/radar0/trajectory`
-        topic: String,
-        #[arg(long)]
-        domain: Option<String>,
-        #[arg(long, default_value = "radar0")]
-        sensor: String,
+        #[command(flatten)]
+        which: TopicArgs,
         /// Messages in the summary's window
         #[arg(long, default_value_t = 100)]
         window: usize,
@@ -206,11 +217,8 @@ enum TopicsCommand {
     },
     /// Print messages of a topic.
     Echo {
-        topic: String,
-        #[arg(long)]
-        domain: Option<String>,
-        #[arg(long, default_value = "radar0")]
-        sensor: String,
+        #[command(flatten)]
+        which: TopicArgs,
         /// Stop after this many messages
         #[arg(long)]
         count: Option<u64>,
@@ -294,51 +302,30 @@ fn run(cli: Cli) -> Result<()> {
         Command::Topics { command } => match command {
             TopicsCommand::List { domain } => topics_cmd::list(domain.as_deref()),
             TopicsCommand::Hz {
-                topic,
-                domain,
-                sensor,
+                which,
                 window,
                 duration,
-            } => topics_cmd::watch(
-                &topic,
-                domain.as_deref(),
-                &sensor,
-                topics_cmd::Mode::Hz {
-                    window,
-                    duration: duration.map(Duration::from_secs_f64),
-                },
-            ),
+            } => which.watch(topics_cmd::Mode::Hz {
+                window,
+                duration: duration.map(Duration::from_secs_f64),
+            }),
             TopicsCommand::Delay {
-                topic,
-                domain,
-                sensor,
+                which,
                 window,
                 count,
                 duration,
                 quiet,
-            } => topics_cmd::watch(
-                &topic,
-                domain.as_deref(),
-                &sensor,
-                topics_cmd::Mode::Delay {
-                    window,
-                    count,
-                    duration: duration.map(Duration::from_secs_f64),
-                    quiet,
-                },
-            ),
+            } => which.watch(topics_cmd::Mode::Delay {
+                window,
+                count,
+                duration: duration.map(Duration::from_secs_f64),
+                quiet,
+            }),
             TopicsCommand::Echo {
-                topic,
-                domain,
-                sensor,
+                which,
                 count,
                 elements,
-            } => topics_cmd::watch(
-                &topic,
-                domain.as_deref(),
-                &sensor,
-                topics_cmd::Mode::Echo { count, elements },
-            ),
+            } => which.watch(topics_cmd::Mode::Echo { count, elements }),
         },
     }
 }
