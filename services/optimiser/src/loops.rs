@@ -169,6 +169,63 @@ struct Runs {
     anti_recent: VecDeque<(usize, usize)>,
 }
 
+/// One cell of a run of matches: `dl` below the threshold extends the run (length `len`, Σδ
+/// `sum`), else breaks it. `Some((length, mean δ))` when the run yields a candidate now: at
+/// `min_run`, then every `emit_every` frames (0: once).
+fn extend_run(
+    len: &mut u32,
+    sum: &mut f32,
+    dl: f32,
+    cfg: &LoopDetectorConfig,
+) -> Option<(usize, f32)> {
+    if dl >= cfg.threshold {
+        (*len, *sum) = (0, 0.0);
+        return None;
+    }
+    *len += 1;
+    *sum += dl;
+    let extra = len.checked_sub(cfg.min_run as u32)? as usize;
+    let due = if cfg.emit_every == 0 {
+        extra == 0
+    } else {
+        extra.is_multiple_of(cfg.emit_every)
+    };
+    due.then(|| (*len as usize, *sum / *len as f32))
+}
+
+/// Of the runs that fire at frame `t` (diagonal or anti-diagonal index, length, mean δ), the
+/// longest of each bundle of neighbouring ones, and none near one that fired within the last
+/// `min_run` frames (`recent`: (frame, index), updated with those kept).
+fn keep_distinct(
+    mut fire: Vec<(usize, usize, f32)>,
+    recent: &mut VecDeque<(usize, usize)>,
+    t: usize,
+    cfg: &LoopDetectorConfig,
+) -> Vec<(usize, usize, f32)> {
+    if fire.is_empty() {
+        return fire;
+    }
+    while recent.front().is_some_and(|&(f, _)| f + cfg.min_run <= t) {
+        recent.pop_front();
+    }
+    // Longest runs first, so that the best of a bundle of neighbouring offsets survives.
+    fire.sort_by(|a, b| b.1.cmp(&a.1).then(a.2.total_cmp(&b.2)));
+    let mut kept: Vec<(usize, usize, f32)> = Vec::new();
+    for (k, l, m) in fire {
+        let near = recent
+            .iter()
+            .any(|&(_, rk)| rk != k && rk.abs_diff(k) <= cfg.suppress_radius)
+            || kept
+                .iter()
+                .any(|&(kk, _, _)| kk.abs_diff(k) <= cfg.suppress_radius);
+        if !near {
+            kept.push((k, l, m));
+        }
+    }
+    recent.extend(kept.iter().map(|&(k, _, _)| (t, k)));
+    kept
+}
+
 impl Runs {
     /// Update with the distances `delta[j]` of frame `t` to frames `j = 0..delta.len()`, and
     /// return the (offset, run length, mean δ) of runs that yield a candidate now.
@@ -182,8 +239,6 @@ impl Runs {
             self.len.resize(t + 1, 0);
             self.sum.resize(t + 1, 0.0);
         }
-        let thr = cfg.threshold;
-        let min_run = cfg.min_run as u32;
         let mut fire = Vec::new();
         // Offsets t − j for j = 0..delta.len(), i.e. the high offsets, walked in reverse.
         let lo = t + 1 - delta.len();
@@ -195,55 +250,12 @@ impl Runs {
             .zip(sum.iter_mut().rev())
             .zip(delta.iter().enumerate())
         {
-            if dl < thr {
-                *l += 1;
-                *s += dl;
-                if *l >= min_run {
-                    let extra = (*l - min_run) as usize;
-                    let due = if cfg.emit_every == 0 {
-                        extra == 0
-                    } else {
-                        extra.is_multiple_of(cfg.emit_every)
-                    };
-                    if due {
-                        fire.push((t - j, *l as usize, *s / *l as f32));
-                    }
-                }
-            } else {
-                *l = 0;
-                *s = 0.0;
+            if let Some((run, mean)) = extend_run(l, s, dl, cfg) {
+                fire.push((t - j, run, mean));
             }
         }
         // Offsets below `lo` (the newest frames) never match: their runs stay broken.
-        if fire.is_empty() {
-            return fire;
-        }
-        while let Some(&(f, _)) = self.recent.front() {
-            if f + cfg.min_run <= t {
-                self.recent.pop_front();
-            } else {
-                break;
-            }
-        }
-        // Longest runs first, so that the best of a bundle of neighbouring offsets survives.
-        fire.sort_by(|a, b| b.1.cmp(&a.1).then(a.2.total_cmp(&b.2)));
-        let mut kept = Vec::new();
-        for (k, l, m) in fire {
-            let near = self
-                .recent
-                .iter()
-                .any(|&(_, rk)| rk != k && rk.abs_diff(k) <= cfg.suppress_radius)
-                || kept
-                    .iter()
-                    .any(|&(kk, _, _): &(usize, usize, f32)| kk.abs_diff(k) <= cfg.suppress_radius);
-            if !near {
-                kept.push((k, l, m));
-            }
-        }
-        for &(k, _, _) in &kept {
-            self.recent.push_back((t, k));
-        }
-        kept
+        keep_distinct(fire, &mut self.recent, t, cfg)
     }
 
     /// Update the anti-diagonal runs with frame `t`'s distances (as for [`Self::update`]):
@@ -260,62 +272,19 @@ impl Runs {
             self.anti_len.resize(top + 1, 0);
             self.anti_sum.resize(top + 1, 0.0);
         }
-        let min_run = cfg.min_run as u32;
         let mut fire = Vec::new();
         for (j, &dl) in delta.iter().enumerate() {
             let s = t + j;
             let (l, sm) = (&mut self.anti_len[s], &mut self.anti_sum[s]);
-            if dl < cfg.threshold {
-                *l += 1;
-                *sm += dl;
-                if *l >= min_run {
-                    let extra = (*l - min_run) as usize;
-                    let due = if cfg.emit_every == 0 {
-                        extra == 0
-                    } else {
-                        extra.is_multiple_of(cfg.emit_every)
-                    };
-                    if due {
-                        fire.push((s, *l as usize, *sm / *l as f32));
-                    }
-                }
-            } else {
-                *l = 0;
-                *sm = 0.0;
+            if let Some((run, mean)) = extend_run(l, sm, dl, cfg) {
+                fire.push((s, run, mean));
             }
         }
         // The anti-diagonal below t (pairs with j < 0) is gone: its run cannot continue.
         if let Some(l) = self.anti_len.get_mut(t.wrapping_sub(1)) {
             *l = 0;
         }
-        if fire.is_empty() {
-            return fire;
-        }
-        while let Some(&(f, _)) = self.anti_recent.front() {
-            if f + cfg.min_run <= t {
-                self.anti_recent.pop_front();
-            } else {
-                break;
-            }
-        }
-        fire.sort_by(|a, b| b.1.cmp(&a.1).then(a.2.total_cmp(&b.2)));
-        let mut kept: Vec<(usize, usize, f32)> = Vec::new();
-        for (s, l, m) in fire {
-            let near = self
-                .anti_recent
-                .iter()
-                .any(|&(_, rs)| rs != s && rs.abs_diff(s) <= cfg.suppress_radius)
-                || kept
-                    .iter()
-                    .any(|&(ks, _, _)| ks.abs_diff(s) <= cfg.suppress_radius);
-            if !near {
-                kept.push((s, l, m));
-            }
-        }
-        for &(s, _, _) in &kept {
-            self.anti_recent.push_back((t, s));
-        }
-        kept
+        keep_distinct(fire, &mut self.anti_recent, t, cfg)
     }
 }
 
