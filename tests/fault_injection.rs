@@ -575,8 +575,11 @@ macro_rules! fault_case {
 // The CI subset (about a minute in a debug build): a stage killed live, one killed lossless
 // (resumed from its checkpoint), the source killed lossless (resumed at its next frame), the
 // recorder killed live (a cut file that reads to its last chunk), a stage stopped live.
-// Not in CI: in a debug build on two loaded cores the DSP's restart can outlast the 8 cubes of
-// history it takes back (3 frames lost in a clean-clone CI run); the release matrix covers it.
+// Not in CI: the DSP killed live lost 3 frames in a clean-clone CI run. Found since: a restarted
+// DSP skipped the history cubes handed to it before the latched radar configuration (fixed in
+// src/services/dsp.rs); after the fix it passed 3 of 3 debug runs on a clean clone, but not yet
+// under CI's load. Killed lossless it still loses 5 frames in debug (10.3-10.7 s of 300, two of two
+// runs): open. The release matrix (scripts/fault_matrix.sh) covers both.
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] dsp_sigkill_live: "dsp", Kill, Live);
 fault_case!(matcher_sigkill_lossless: "matcher", Kill, Lossless);
 fault_case!(capture_sigkill_lossless: "capture", Kill, Lossless);
