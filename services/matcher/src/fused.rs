@@ -6,7 +6,9 @@
 //!    for what they do not measure.
 //! 2. **Register**: ICP on the tracked static points (seed 000; precise) and the grid search
 //!    on the range-azimuth maps (seed 001; survives turns and few tracks), both started from
-//!    the prediction, so a fast turn does not throw either off.
+//!    the prediction, so a fast turn does not throw either off. ICP goes first: when its step
+//!    agrees with a measured prediction it is taken at once, and the grid search matches that
+//!    frame after the pose is out ([`FusedOdometry::catch_up`]), off the latency path.
 //! 3. **Fuse**: the registrations that agree with the prediction, combined by their
 //!    information; the Doppler translation into an ICP-only step (fills a corridor's
 //!    unconstrained axis); the turn into a grid-only step. With no registration left, the
