@@ -448,11 +448,17 @@ impl LoopCloser {
         }
         if r.ambiguity() > pc.max_ambiguity {
             return Err(format!(
-                "ambiguous: second peak {:.2} of the best at ({:.2}, {:.2}, {:.1}°)",
+                "ambiguous: second peak {:.2} of the best at ({:.2}, {:.2}, {:.1}°); best ({:.2}, {:.2}, {:.1}°), estimated ({:.2}, {:.2}, {:.1}°)",
                 r.ambiguity(),
                 r.second_pose.x,
                 r.second_pose.y,
-                r.second_pose.yaw.to_degrees()
+                r.second_pose.yaw.to_degrees(),
+                r.pose.x,
+                r.pose.y,
+                r.pose.yaw.to_degrees(),
+                estimate.x,
+                estimate.y,
+                estimate.yaw.to_degrees()
             ));
         }
         if r.inliers < pc.min_inliers {
