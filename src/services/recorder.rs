@@ -13,7 +13,9 @@ use egoradar_recorder::{
     element_bytes, header_bytes, ChannelId, ChannelSpec, RecorderConfig, RecorderThread,
 };
 use egoradar_types::msg::HasStream;
-use egoradar_types::topics::{visit_topic, Delivery, Health, Topic, TopicVisitor, ALL_TOPICS};
+use egoradar_types::topics::{
+    visit_topic, Delivery, Health, Topic, TopicVisitor, Trajectory, ALL_TOPICS,
+};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
@@ -62,6 +64,9 @@ impl<T: Topic> Recorded for RecordedTopic<T> {
                 out.reserve_buffers(size);
             }
             let s = h.stream();
+            if T::NAME == Trajectory::NAME {
+                out.pose_recorded(s.stamp_ns);
+            }
             let result = if lossless {
                 out.write_blocking(self.channel, s.seq, s.stamp_ns, now_ns(), header, elements)
             } else {
@@ -153,9 +158,10 @@ pub fn run(settings: Settings) -> Result<()> {
         ("pacing".to_string(), ctx.pacing.name().to_string()),
         ("topics".to_string(), topics.join(",")),
     ]);
-    // A few frames of slack between receiving and compressing: enough to ride out a slow write,
-    // small enough that the buffer pool (one buffer per queued message) stays bounded.
-    let mut out = RecorderThread::spawn(&output_dir, config, metadata, 8)?;
+    // Slack between receiving and compressing: a frame's dozen messages, held until its pose is
+    // recorded (`hold_for_pose_ms`), and a slow write; small enough that the buffer pool (one
+    // buffer per queued message) stays bounded.
+    let mut out = RecorderThread::spawn(&output_dir, config, metadata, 16)?;
     let mut recorded = Vec::new();
     for topic in &topics {
         let r = visit_topic(

@@ -36,6 +36,11 @@ pub struct RecorderConfig {
     /// at most about this much (no fsync: a power cut can lose more; `finish` syncs). 0 writes
     /// every message as its own chunk.
     pub flush_interval_s: f64,
+    /// Hold a frame's messages back from compression until that frame's pose has been
+    /// recorded, for at most this long (ms; 0 never holds): compressing a cube while the DSP
+    /// works on it delays the pose on a two-core machine. No message waits until the first
+    /// pose is seen, so a recording without `trajectory` is never held.
+    pub hold_for_pose_ms: f64,
     /// Start a new file before one would grow past this many bytes.
     pub split_size_bytes: Option<u64>,
     /// Start a new file once its messages span this much receive time (`log_time`).
@@ -58,6 +63,7 @@ impl Default for RecorderConfig {
             zstd_level: 3,
             chunk_size_bytes: 4 * 1024 * 1024,
             flush_interval_s: 1.0,
+            hold_for_pose_ms: 50.0,
             split_size_bytes: None,
             split_duration_s: None,
             base_name: "recording".into(),
@@ -93,6 +99,12 @@ impl RecorderConfig {
             return bad(
                 "flush_interval_s",
                 format!("{} is not in 0..=3600 s", self.flush_interval_s),
+            );
+        }
+        if !self.hold_for_pose_ms.is_finite() || !(0.0..=1000.0).contains(&self.hold_for_pose_ms) {
+            return bad(
+                "hold_for_pose_ms",
+                format!("{} is not in 0..=1000 ms", self.hold_for_pose_ms),
             );
         }
         if self.split_size_bytes == Some(0) {
@@ -147,6 +159,10 @@ impl RecorderConfig {
     pub(crate) fn flush_interval(&self) -> std::time::Duration {
         std::time::Duration::from_secs_f64(self.flush_interval_s)
     }
+
+    pub(crate) fn hold_for_pose(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(self.hold_for_pose_ms / 1000.0)
+    }
 }
 
 #[cfg(test)]
@@ -199,7 +215,7 @@ mod tests {
 
     #[test]
     fn invalid_fields_are_named() {
-        let cases: [(&str, RecorderConfig); 5] = [
+        let cases: [(&str, RecorderConfig); 6] = [
             (
                 "zstd_level",
                 RecorderConfig {
@@ -218,6 +234,13 @@ mod tests {
                 "flush_interval_s",
                 RecorderConfig {
                     flush_interval_s: f64::NAN,
+                    ..Default::default()
+                },
+            ),
+            (
+                "hold_for_pose_ms",
+                RecorderConfig {
+                    hold_for_pose_ms: -1.0,
                     ..Default::default()
                 },
             ),

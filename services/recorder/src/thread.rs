@@ -5,13 +5,13 @@ use crate::channel::ChannelSpec;
 use crate::config::RecorderConfig;
 use crate::writer::{ChannelId, Recorder, RecorderStats};
 use crate::RecorderError;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 type Reply<T> = SyncSender<Result<T, RecorderError>>;
 
@@ -40,6 +40,8 @@ struct Shared {
     foxglove_shed: AtomicU64,
     /// Write commands queued and not yet taken by the writer.
     pending: AtomicUsize,
+    /// Capture stamp of the newest frame whose pose was recorded (0: none yet).
+    pose_stamp_ns: AtomicU64,
     /// Why the writer stopped, if it failed.
     error: Mutex<Option<String>>,
     /// Emptied message buffers, reused so steady-state recording does not allocate.
@@ -69,6 +71,7 @@ impl RecorderThread {
         queue_capacity: usize,
     ) -> Result<Self, RecorderError> {
         let interval = cfg.flush_interval();
+        let hold = cfg.hold_for_pose();
         let recorder = Recorder::create(dir, cfg, metadata)?;
         let capacity = queue_capacity.max(1);
         let (tx, rx) = mpsc::sync_channel::<Cmd>(capacity);
@@ -77,7 +80,10 @@ impl RecorderThread {
         let worker_shared = shared.clone();
         let handle = std::thread::Builder::new()
             .name("recorder-writer".into())
-            .spawn(move || writer_loop(recorder, rx, &worker_shared, interval, pool_limit))
+            .spawn(move || {
+                let timing = WriterTiming { interval, hold };
+                writer_loop(recorder, rx, &worker_shared, timing, pool_limit)
+            })
             .map_err(|e| RecorderError::io(dir, e))?;
         Ok(Self {
             tx: Some(tx),
@@ -140,6 +146,14 @@ impl RecorderThread {
                 Err(self.stopped())
             }
         }
+    }
+
+    /// The pose of the frame captured at `stamp_ns` is being recorded: that frame's messages
+    /// need not wait any longer (`hold_for_pose_ms`). Call it before writing the pose.
+    pub fn pose_recorded(&self, stamp_ns: u64) {
+        self.shared
+            .pose_stamp_ns
+            .fetch_max(stamp_ns, Ordering::Relaxed);
     }
 
     /// Enqueue a message, waiting for room: lossless, for offline runs and replay.
@@ -318,15 +332,39 @@ fn give_back(shared: &Shared, data: Vec<u8>, limit: usize) {
     }
 }
 
+struct WriterTiming {
+    /// Flush a chunk that stopped growing this often.
+    interval: Duration,
+    /// Hold a message back until its frame's pose is recorded, at most this long.
+    hold: Duration,
+}
+
+/// Whether a queued command may be written now: a message of a frame newer than the last
+/// recorded pose waits (from the first pose on) until its deadline.
+fn due(cmd: &Cmd, queued: Instant, shared: &Shared, hold: Duration, now: Instant) -> bool {
+    let Cmd::Write {
+        publish_time_ns, ..
+    } = cmd
+    else {
+        return true;
+    };
+    let pose = shared.pose_stamp_ns.load(Ordering::Relaxed);
+    pose == 0 || *publish_time_ns <= pose || now.duration_since(queued) >= hold
+}
+
 fn writer_loop(
     mut rec: Recorder,
     rx: mpsc::Receiver<Cmd>,
     shared: &Shared,
-    interval: Duration,
+    timing: WriterTiming,
     pool_limit: usize,
 ) -> Result<Vec<PathBuf>, RecorderError> {
     // Wake at least this often to flush a chunk that stopped growing.
-    let tick = interval.clamp(Duration::from_millis(5), Duration::from_secs(1));
+    let tick = timing
+        .interval
+        .clamp(Duration::from_millis(5), Duration::from_secs(1));
+    // While a message is held, look for its pose (and take new commands) this often.
+    let poll = Duration::from_millis(1);
     let fail = |e: RecorderError| {
         tracing::error!("recorder writer stopped: {e}");
         if let Ok(mut slot) = shared.error.lock() {
@@ -334,59 +372,90 @@ fn writer_loop(
         }
         e
     };
-    loop {
-        match rx.recv_timeout(tick) {
-            Ok(Cmd::Write {
+    // Taken from the queue (so that it never fills while a frame is held), in order.
+    let mut held: VecDeque<(Instant, Cmd)> = VecDeque::new();
+    let mut open = true;
+    while open || !held.is_empty() {
+        let wait = if held.is_empty() { tick } else { poll };
+        let mut take = |cmd: Cmd| {
+            if matches!(cmd, Cmd::Write { .. }) {
+                // Taken, so no longer a backlog (which sheds Foxglove conversions).
+                shared.pending.fetch_sub(1, Ordering::Relaxed);
+            }
+            held.push_back((Instant::now(), cmd));
+        };
+        match rx.recv_timeout(wait) {
+            Ok(cmd) => take(cmd),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => open = false,
+        }
+        while let Ok(cmd) = rx.try_recv() {
+            take(cmd);
+        }
+        let now = Instant::now();
+        // Closing: nothing waits any more.
+        while let Some((queued, cmd)) = held.front() {
+            if open && !due(cmd, *queued, shared, timing.hold, now) {
+                break;
+            }
+            let (_, cmd) = held.pop_front().expect("front exists");
+            execute(&mut rec, cmd, shared, pool_limit).map_err(fail)?;
+        }
+        if held.is_empty() {
+            rec.flush_if_due().map_err(fail)?;
+        }
+    }
+    rec.finish().map_err(fail)
+}
+
+fn execute(
+    rec: &mut Recorder,
+    cmd: Cmd,
+    shared: &Shared,
+    pool_limit: usize,
+) -> Result<(), RecorderError> {
+    match cmd {
+        Cmd::Write {
+            ch,
+            seq,
+            publish_time_ns,
+            log_time_ns,
+            header_len,
+            data,
+            convert,
+        } => {
+            let r = rec.write_joined_with(
                 ch,
                 seq,
                 publish_time_ns,
                 log_time_ns,
+                &data,
                 header_len,
-                data,
                 convert,
-            }) => {
-                shared.pending.fetch_sub(1, Ordering::Relaxed);
-                let r = rec.write_joined_with(
-                    ch,
-                    seq,
-                    publish_time_ns,
-                    log_time_ns,
-                    &data,
-                    header_len,
-                    convert,
-                );
-                let len = data.len() as u64;
-                give_back(shared, data, pool_limit);
-                let stats = rec.stats();
-                shared
-                    .foxglove_messages
-                    .store(stats.foxglove_messages, Ordering::Relaxed);
-                shared
-                    .foxglove_errors
-                    .store(stats.foxglove_errors, Ordering::Relaxed);
-                shared
-                    .foxglove_shed
-                    .store(stats.foxglove_shed, Ordering::Relaxed);
-                match r {
-                    Ok(()) => {
-                        shared.messages.fetch_add(1, Ordering::Relaxed);
-                        shared.bytes.fetch_add(len, Ordering::Relaxed);
-                    }
-                    // Messages were checked before queueing; what fails here is the file.
-                    Err(e) => return Err(fail(e)),
-                }
-            }
-            Ok(Cmd::AddChannel(spec, reply)) => {
-                let _ = reply.send(rec.add_channel(&spec));
-            }
-            Ok(Cmd::Flush(reply)) => {
-                let _ = reply.send(rec.flush());
-            }
-            Err(RecvTimeoutError::Timeout) => {
-                rec.flush_if_due().map_err(fail)?;
-            }
-            Err(RecvTimeoutError::Disconnected) => break,
+            );
+            let len = data.len() as u64;
+            give_back(shared, data, pool_limit);
+            let stats = rec.stats();
+            shared
+                .foxglove_messages
+                .store(stats.foxglove_messages, Ordering::Relaxed);
+            shared
+                .foxglove_errors
+                .store(stats.foxglove_errors, Ordering::Relaxed);
+            shared
+                .foxglove_shed
+                .store(stats.foxglove_shed, Ordering::Relaxed);
+            // Messages were checked before queueing; what fails here is the file.
+            r?;
+            shared.messages.fetch_add(1, Ordering::Relaxed);
+            shared.bytes.fetch_add(len, Ordering::Relaxed);
+        }
+        Cmd::AddChannel(spec, reply) => {
+            let _ = reply.send(rec.add_channel(&spec));
+        }
+        Cmd::Flush(reply) => {
+            let _ = reply.send(rec.flush());
         }
     }
-    rec.finish().map_err(fail)
+    Ok(())
 }

@@ -909,6 +909,60 @@ fn recorder_thread_flushes_on_its_own_while_idle() {
     assert!(read_recording(&path).unwrap().complete);
 }
 
+/// A frame's messages wait for its pose before they are compressed, at most
+/// `hold_for_pose_ms`; an older frame's go at once; nothing is held before the first pose, and
+/// closing the recording writes what is held.
+#[test]
+fn recorder_thread_holds_a_frame_until_its_pose_is_recorded() {
+    let written = |t: &RecorderThread| t.stats().messages;
+    let wait_for = |t: &RecorderThread, n: u64| {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while written(t) < n {
+            assert!(std::time::Instant::now() < deadline, "never written");
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    };
+    let (h, e) = cube_bytes(1000);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = RecorderConfig {
+        hold_for_pose_ms: 400.0,
+        ..small_cfg()
+    };
+    let mut t = RecorderThread::spawn(dir.path(), cfg, run_metadata(), 8).unwrap();
+    let cube = t
+        .add_channel(&ChannelSpec::for_topic::<Cube>("radar0"))
+        .unwrap();
+    // No pose yet: nothing waits.
+    t.write(cube, 0, 100, 1, &h, &e).unwrap();
+    t.flush().unwrap();
+    assert_eq!(written(&t), 1);
+
+    // Frame 200's cube waits for frame 200's pose.
+    t.pose_recorded(100);
+    let queued = std::time::Instant::now();
+    t.write(cube, 1, 200, 2, &h, &e).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    if queued.elapsed() < std::time::Duration::from_millis(400) {
+        assert_eq!(written(&t), 1, "frame 200 was written before its pose");
+    }
+    t.pose_recorded(200);
+    wait_for(&t, 2);
+
+    // A pose that never comes: written once the hold is over, not before.
+    let queued = std::time::Instant::now();
+    t.write(cube, 2, 300, 3, &h, &e).unwrap();
+    wait_for(&t, 3);
+    assert!(queued.elapsed() >= std::time::Duration::from_millis(400));
+
+    // Held when the recording closes: written all the same, in order.
+    t.write(cube, 3, 400, 4, &h, &e).unwrap();
+    let files = t.finish().unwrap();
+    let rep = read_recording(&files[0]).unwrap();
+    assert!(rep.complete);
+    let seqs: Vec<u32> = rep.messages.iter().map(|m| m.sequence).collect();
+    assert_eq!(seqs, [0, 1, 2, 3]);
+}
+
 fn cube_bytes(n: usize) -> (Vec<u8>, Vec<u8>) {
     let mut noise = Noise(3);
     let (h, e) = cube(0, n, &mut noise);
