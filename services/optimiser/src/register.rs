@@ -204,6 +204,43 @@ fn rotated(points: &[[f64; 2]], yaw: f64) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// A window of poses around `centre`: ±`half_steps_t` steps of `step_m` in x and y, ±
+/// `half_steps_r` steps of `step_deg` in yaw.
+struct Window {
+    centre: Se2,
+    half_steps_t: i64,
+    step_m: f64,
+    half_steps_r: i64,
+    step_deg: f64,
+}
+
+impl Window {
+    /// The pose at step indices [rotation, y, x] (the centre's components plus the steps, not
+    /// normalised).
+    fn pose(&self, [ir, iy, ix]: [i64; 3]) -> Se2 {
+        Se2 {
+            x: self.centre.x + ix as f64 * self.step_m,
+            y: self.centre.y + iy as f64 * self.step_m,
+            yaw: self.centre.yaw + (ir as f64 * self.step_deg).to_radians(),
+        }
+    }
+
+    /// Score every pose of the window: `visit(indices, pose, score)`, rotation outermost.
+    fn scan(&self, grid: &Grid, newer: &[[f64; 2]], mut visit: impl FnMut([i64; 3], Se2, f64)) {
+        let (nt, nr) = (self.half_steps_t, self.half_steps_r);
+        for ir in -nr..=nr {
+            let yaw = self.pose([ir, 0, 0]).yaw;
+            let rot = rotated(newer, yaw);
+            for iy in -nt..=nt {
+                for ix in -nt..=nt {
+                    let pose = self.pose([ir, iy, ix]);
+                    visit([ir, iy, ix], pose, score(grid, &rot, pose.x, pose.y));
+                }
+            }
+        }
+    }
+}
+
 /// Register `newer` against `older` in a window around `initial` (the newer frame's pose in
 /// the older frame); `Err` says why not (too few points, a degenerate set, a bad window).
 pub fn register(
@@ -233,29 +270,24 @@ pub fn register(
     let newer: Vec<[f64; 2]> = all_newer.iter().step_by(stride).copied().collect();
     let grid = Grid::new(&older, cfg.cell_m, cfg.sigma_m).ok_or("older set spans too much")?;
 
-    let nt = (cfg.max_translation_m / cfg.coarse_step_m).floor() as i64;
-    let nr = (cfg.max_rotation_deg / cfg.coarse_step_deg).floor() as i64;
+    let coarse_window = Window {
+        centre: initial,
+        half_steps_t: (cfg.max_translation_m / cfg.coarse_step_m).floor() as i64,
+        step_m: cfg.coarse_step_m,
+        half_steps_r: (cfg.max_rotation_deg / cfg.coarse_step_deg).floor() as i64,
+        step_deg: cfg.coarse_step_deg,
+    };
+    let (nt, nr) = (coarse_window.half_steps_t, coarse_window.half_steps_r);
     let side = (2 * nt + 1) as usize;
-    // Coarse scores, [rotation][ty][tx], and the best translation per rotation.
+    // Coarse scores, [rotation][ty][tx], kept for the second peak.
     let mut coarse = vec![0.0f64; (2 * nr + 1) as usize * side * side];
     let mut best = (f64::NEG_INFINITY, 0i64, 0i64, 0i64);
-    for ir in -nr..=nr {
-        let yaw = initial.yaw + (ir as f64 * cfg.coarse_step_deg).to_radians();
-        let rot = rotated(&newer, yaw);
-        for iy in -nt..=nt {
-            for ix in -nt..=nt {
-                let tx = initial.x + ix as f64 * cfg.coarse_step_m;
-                let ty = initial.y + iy as f64 * cfg.coarse_step_m;
-                let s = score(&grid, &rot, tx, ty);
-                let k =
-                    ((ir + nr) as usize * side + (iy + nt) as usize) * side + (ix + nt) as usize;
-                coarse[k] = s;
-                if s > best.0 {
-                    best = (s, ir, iy, ix);
-                }
-            }
+    coarse_window.scan(&grid, &newer, |[ir, iy, ix], _, s| {
+        coarse[((ir + nr) as usize * side + (iy + nt) as usize) * side + (ix + nt) as usize] = s;
+        if s > best.0 {
+            best = (s, ir, iy, ix);
         }
-    }
+    });
     let (_, br, by, bx) = best;
     // The second peak: the best coarse pose far enough from the best one.
     let sep2 = (cfg.peak_separation_m / cfg.coarse_step_m).powi(2);
@@ -277,26 +309,19 @@ pub fn register(
         }
     }
     // Fine: a quarter of the coarse steps around the best coarse pose.
-    let (fs_m, fs_deg) = (0.25 * cfg.coarse_step_m, 0.25 * cfg.coarse_step_deg);
-    let centre = Se2 {
-        x: initial.x + bx as f64 * cfg.coarse_step_m,
-        y: initial.y + by as f64 * cfg.coarse_step_m,
-        yaw: initial.yaw + (br as f64 * cfg.coarse_step_deg).to_radians(),
+    let fine_window = Window {
+        centre: coarse_window.pose([br, by, bx]),
+        half_steps_t: 4,
+        step_m: 0.25 * cfg.coarse_step_m,
+        half_steps_r: 4,
+        step_deg: 0.25 * cfg.coarse_step_deg,
     };
-    let mut fine = (f64::NEG_INFINITY, centre);
-    for ir in -4..=4 {
-        let yaw = centre.yaw + (ir as f64 * fs_deg).to_radians();
-        let rot = rotated(&newer, yaw);
-        for iy in -4..=4 {
-            for ix in -4..=4 {
-                let (tx, ty) = (centre.x + ix as f64 * fs_m, centre.y + iy as f64 * fs_m);
-                let s = score(&grid, &rot, tx, ty);
-                if s > fine.0 {
-                    fine = (s, Se2 { x: tx, y: ty, yaw });
-                }
-            }
+    let mut fine = (f64::NEG_INFINITY, fine_window.centre);
+    fine_window.scan(&grid, &newer, |_, pose, s| {
+        if s > fine.0 {
+            fine = (s, pose);
         }
-    }
+    });
     let pose = Se2::new(fine.1.x, fine.1.y, fine.1.yaw);
     let placed = rotated(&newer, pose.yaw);
     let inlier_l = (-(cfg.inlier_distance_m.powi(2)) / (2.0 * cfg.sigma_m.powi(2))).exp() as f32;
@@ -308,11 +333,10 @@ pub fn register(
     Ok(Registration {
         pose,
         score: fine.0,
-        second_pose: Se2::new(
-            initial.x + sx as f64 * cfg.coarse_step_m,
-            initial.y + sy as f64 * cfg.coarse_step_m,
-            initial.yaw + (sr as f64 * cfg.coarse_step_deg).to_radians(),
-        ),
+        second_pose: {
+            let p = coarse_window.pose([sr, sy, sx]);
+            Se2::new(p.x, p.y, p.yaw)
+        },
         second_score: second.0,
         inliers,
         inlier_fraction: inliers as f64 / newer.len() as f64,
