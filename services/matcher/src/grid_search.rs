@@ -35,6 +35,7 @@ mod kernel;
 mod result;
 mod scan;
 mod search;
+mod view;
 
 pub use config::*;
 pub use driver::*;

@@ -39,7 +39,7 @@
 //! with AVX-512 or AVX2 + FMA for the per-sample rotation block when the CPU has them.
 
 use super::scan::fast_atan2;
-use super::search::{Acc, Rot, Samples, View};
+use super::view::{Acc, Rot, Samples, View};
 use std::ops::{Add, AddAssign, Mul, Sub};
 
 /// Rotations scored together per pass over the samples.
@@ -1151,7 +1151,7 @@ fn reference_pearson(pairs: &[(f64, f64)], min_n: u32) -> f64 {
 mod tests {
     use super::super::synthetic::{Blob, Psf, Scene};
     use super::super::{
-        rot, AzimuthGrid, GridMatcher, GridSearchConfig, Scan, ScanGeometry, Scorer, View,
+        rot, AzimuthGrid, GridMatcher, GridSearchConfig, Scan, ScanGeometry, Scorer,
     };
     use super::*;
     use egoradar_types::msg::Detection;
