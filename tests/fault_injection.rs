@@ -572,16 +572,19 @@ macro_rules! fault_case {
     };
 }
 
-// The CI subset (about a minute in a debug build): a stage killed live, one killed lossless
-// (resumed from its checkpoint), the source killed lossless (resumed at its next frame), the
-// recorder killed live (a cut file that reads to its last chunk), a stage stopped live.
-// Not in CI: the DSP killed live lost 3 frames in a clean-clone CI run. Found since: a restarted
-// DSP skipped the history cubes handed to it before the latched radar configuration (fixed in
-// src/services/dsp.rs); after the fix it passed 3 of 3 debug runs on a clean clone, but not yet
-// under CI's load. Killed lossless it still loses 5 frames in debug (10.3-10.7 s of 300, two of two
-// runs): open. The release matrix (scripts/fault_matrix.sh) covers both.
+// The CI subset (about a minute and a half in a debug build): a stage killed live, two killed
+// lossless (resumed from their checkpoints), the source killed lossless (resumed at its next
+// frame), the recorder killed live (a cut file that reads to its last chunk), a stage stopped live.
+// The DSP killed lossless lost 5-6 frames until its radar configuration went into its
+// checkpoint: the restarted DSP took the cubes' history but had no processor, and the capture,
+// waiting for it to make room, could not refresh the latched configuration (0 lost since, three
+// of three runs, one under CI's load). Not in CI: the DSP killed live lost 3 frames in a
+// clean-clone CI run before a restarted DSP waited for the configuration (src/services/dsp.rs);
+// it has passed every run since (4 of 4 in debug), but not yet under CI. The release matrix
+// (scripts/fault_matrix.sh) covers it.
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] dsp_sigkill_live: "dsp", Kill, Live);
 fault_case!(matcher_sigkill_lossless: "matcher", Kill, Lossless);
+fault_case!(dsp_sigkill_lossless: "dsp", Kill, Lossless);
 fault_case!(capture_sigkill_lossless: "capture", Kill, Lossless);
 fault_case!(recorder_sigkill_live: "recorder", Kill, Live);
 fault_case!(tracker_sigstop_live: "tracker", Stop, Live);
@@ -590,7 +593,6 @@ fault_case!(tracker_sigstop_live: "tracker", Stop, Live);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] capture_sigkill_live: "capture", Kill, Live);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] capture_sigstop_live: "capture", Stop, Live);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] capture_sigstop_lossless: "capture", Stop, Lossless);
-fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] dsp_sigkill_lossless: "dsp", Kill, Lossless);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] dsp_sigstop_live: "dsp", Stop, Live);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] dsp_sigstop_lossless: "dsp", Stop, Lossless);
 fault_case!(#[ignore = "whole matrix: scripts/fault_matrix.sh"] tracker_sigkill_live: "tracker", Kill, Live);
