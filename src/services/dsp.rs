@@ -1,31 +1,20 @@
 //! dsp: raw cubes to the range-azimuth spectrum, the range-Doppler map (Doppler fftshifted,
 //! negative velocity first), CFAR keypoints, peak detections and the loop-closure descriptor.
 //! The processor is (re)built whenever the radar configuration changes; a cube that arrives
-//! before any configuration is counted and skipped. It keeps no state between frames, only the
-//! configuration it built its processor for (its checkpoint): a restarted DSP rebuilds the
-//! processor from it at once, because in lossless pacing the capture cannot refresh the
-//! latched configuration while it waits for this DSP to make room for the next cube.
+//! before any configuration is counted and skipped. It keeps no state between frames: a
+//! restarted DSP rebuilds its processor from the configuration its watch kept in the checkpoint
+//! (or, without one, from the latched configuration).
 
 use super::RadarConfigWatch;
 use anyhow::{Context, Result};
 use egoradar_dsp::{DspConfig, Processor};
 use egoradar_node::{
-    run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
-    TopicSubscriber,
+    run_service, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher, TopicSubscriber,
 };
 use egoradar_types::msg::DESCRIPTOR_RANGE_HISTOGRAM;
 use egoradar_types::topics::{Cube, Descriptor, Detections, Keypoints, RangeAzimuth, RangeDoppler};
 use egoradar_types::RadarConfig;
-use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
-
-/// What a restarted DSP resumes with: the radar configuration of its processor, and its id (a
-/// checkpoint whose configuration no longer hashes to it is not used).
-#[derive(Serialize, Deserialize)]
-struct DspCheckpoint {
-    radar: RadarConfig,
-    id: u64,
-}
 
 pub struct Settings {
     config: DspConfig,
@@ -42,27 +31,6 @@ pub fn run(settings: Settings) -> Result<()> {
     let radar_config = RadarConfigWatch::new(&node, &ctx)?;
     let cubes = TopicSubscriber::<Cube>::new(&node, &ctx.sensor, ctx.pacing)?;
     let (sensor, pacing) = (&ctx.sensor, ctx.pacing);
-    let checkpoint = Checkpoint::new(&ctx.run_dir, &ctx.process);
-    let processor = match checkpoint.load::<DspCheckpoint>() {
-        Ok(Some(cp)) if cp.radar.id() == cp.id => {
-            tracing::info!(
-                "resuming with the radar configuration {} ({:016x}) of the checkpoint",
-                cp.radar.name,
-                cp.id
-            );
-            let p = Processor::new(&cp.radar, &settings.config).context("dsp for this radar")?;
-            Some((p, cp.id))
-        }
-        Ok(Some(_)) => {
-            tracing::warn!("the checkpoint's radar configuration does not match its id: not used");
-            None
-        }
-        Ok(None) => None,
-        Err(e) => {
-            tracing::warn!("{e:#}: waiting for the radar configuration instead");
-            None
-        }
-    };
     let mut dsp = Dsp {
         settings,
         radar_config: &radar_config,
@@ -73,8 +41,7 @@ pub fn run(settings: Settings) -> Result<()> {
         detections: TopicPublisher::new(&node, sensor, pacing, 128)?,
         keypoints: TopicPublisher::new(&node, sensor, pacing, 128)?,
         descriptor: TopicPublisher::new(&node, sensor, pacing, 64)?,
-        processor,
-        checkpoint,
+        processor: None,
         without_config: 0,
         last_stamp: 0,
     };
@@ -92,9 +59,7 @@ struct Dsp<'a> {
     detections: TopicPublisher<Detections>,
     keypoints: TopicPublisher<Keypoints>,
     descriptor: TopicPublisher<Descriptor>,
-    /// The processor and the id of the radar configuration it was built for.
-    processor: Option<(Processor, u64)>,
-    checkpoint: Checkpoint,
+    processor: Option<Processor>,
     without_config: u64,
     last_stamp: u64,
 }
@@ -126,24 +91,20 @@ const CONFIG_WAIT: Duration = Duration::from_secs(1);
 impl Service for Dsp<'_> {
     fn on_wake(&mut self) -> Result<()> {
         if let Some(radar) = self.radar_config_for_waiting_cubes()? {
-            let id = radar.id();
-            if self.processor.as_ref().map(|(_, built)| *built) != Some(id) {
-                tracing::info!(
-                    "radar configuration {} ({id:016x}): building the processor",
-                    radar.name
-                );
-                let p =
-                    Processor::new(&radar, &self.settings.config).context("dsp for this radar")?;
-                self.processor = Some((p, id));
-                self.checkpoint.save(&DspCheckpoint { radar, id })?;
-            }
+            tracing::info!(
+                "radar configuration {} ({:016x}): building the processor",
+                radar.name,
+                radar.id()
+            );
+            self.processor =
+                Some(Processor::new(&radar, &self.settings.config).context("dsp for this radar")?);
         }
         let cubes = self.cubes;
         cubes.drain(|h, samples| {
             if h.stream.is_end_of_stream() {
                 return Ok(());
             }
-            let Some((p, _)) = self.processor.as_mut() else {
+            let Some(p) = self.processor.as_mut() else {
                 self.without_config += 1;
                 return Ok(());
             };
@@ -216,7 +177,7 @@ impl Counters for Dsp<'_> {
         self.keypoints.counters(out);
         self.descriptor.counters(out);
         out.push(("cube.without_config".into(), self.without_config));
-        if let Some((p, _)) = &self.processor {
+        if let Some(p) = &self.processor {
             out.extend(
                 p.health()
                     .counters()

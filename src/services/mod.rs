@@ -12,7 +12,7 @@ pub mod replay;
 mod tracker;
 
 use anyhow::{bail, Context, Result};
-use egoradar_node::{Counters, Input, ProcessContext, TopicSubscriber};
+use egoradar_node::{Checkpoint, Counters, Input, ProcessContext, TopicSubscriber};
 use egoradar_types::topics::RadarConfigTopic;
 use egoradar_types::RadarConfig;
 use iceoryx2::port::listener::Listener;
@@ -94,22 +94,66 @@ fn take_string(table: &mut toml::Table, key: &str) -> Result<Option<String>> {
 
 /// Follows the latched radar configuration topic: yields a configuration when a new one
 /// (a different id) arrives. A configuration that fails to parse is logged and counted.
+///
+/// The last one yielded is kept in the process's checkpoint (`state/<process>.radar.json`), and
+/// a restarted process is handed it first: in lossless pacing the capture cannot refresh the
+/// latched configuration for a new subscriber while it waits for that restarted consumer to
+/// make room, so without it the inputs of the restart's gap would find no configuration.
 pub struct RadarConfigWatch {
     sub: TopicSubscriber<RadarConfigTopic>,
     current: RefCell<Option<u64>>,
+    checkpoint: Checkpoint,
+    /// From the checkpoint, until the first poll hands it over.
+    resumed: RefCell<Option<RadarConfig>>,
+}
+
+/// A configuration as the checkpoint keeps it, with its id (one that no longer hashes to it is
+/// not used).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct RadarCheckpoint {
+    radar: RadarConfig,
+    id: u64,
 }
 
 impl RadarConfigWatch {
     pub fn new(node: &Node<ipc::Service>, ctx: &ProcessContext) -> Result<Self> {
+        let checkpoint = Checkpoint::new(&ctx.run_dir, &format!("{}.radar", ctx.process));
+        let resumed = match checkpoint.load::<RadarCheckpoint>() {
+            Ok(Some(cp)) if cp.radar.id() == cp.id => {
+                tracing::info!(
+                    "resuming with the radar configuration {} ({:016x}) of the checkpoint",
+                    cp.radar.name,
+                    cp.id
+                );
+                Some(cp.radar)
+            }
+            Ok(Some(_)) => {
+                tracing::warn!(
+                    "the checkpoint's radar configuration does not match its id: not used"
+                );
+                None
+            }
+            Ok(None) => None,
+            Err(e) => {
+                tracing::warn!("{e:#}: waiting for the radar configuration instead");
+                None
+            }
+        };
         Ok(Self {
             // Latched topics always overflow safely, whatever the pipeline's pacing.
             sub: TopicSubscriber::new(node, &ctx.sensor, egoradar_node::Pacing::Live)?,
             current: RefCell::new(None),
+            checkpoint,
+            resumed: RefCell::new(resumed),
         })
     }
+
     /// The newest configuration, if it differs from the last one returned.
     pub fn poll(&self) -> Result<Option<RadarConfig>> {
-        let mut newest = None;
+        let mut newest = self.resumed.borrow_mut().take();
+        if let Some(r) = &newest {
+            *self.current.borrow_mut() = Some(r.id());
+        }
         self.sub.drain(|h, bytes| {
             if Some(h.config_id) == *self.current.borrow() {
                 return Ok(());
@@ -120,6 +164,11 @@ impl RadarConfigWatch {
             {
                 Ok(cfg) => {
                     *self.current.borrow_mut() = Some(h.config_id);
+                    let id = cfg.id();
+                    self.checkpoint.save(&RadarCheckpoint {
+                        radar: cfg.clone(),
+                        id,
+                    })?;
                     newest = Some(cfg);
                 }
                 Err(e) => {
