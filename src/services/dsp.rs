@@ -65,10 +65,11 @@ struct Dsp<'a> {
 }
 
 impl Dsp<'_> {
-    /// A new radar configuration, if one arrived. A restarted DSP can be handed the cubes'
-    /// history before the capture refreshes the latched configuration (it does so once a
-    /// frame), so without a processor it waits for the configuration a while rather than skip
-    /// the cubes that are the restart's gap.
+    /// A new radar configuration, if one arrived. A restarted DSP normally resumes with the
+    /// configuration its watch checkpointed; one that has none (killed before its first) can
+    /// be handed the cubes' history before the capture refreshes the latched configuration
+    /// (it does so once a frame), so without a processor it waits for the configuration a
+    /// while rather than skip the cubes that are the restart's gap.
     fn radar_config_for_waiting_cubes(&self) -> Result<Option<RadarConfig>> {
         let newest = self.radar_config.poll()?;
         if newest.is_some() || self.processor.is_some() || !self.cubes.has_samples()? {

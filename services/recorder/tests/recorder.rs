@@ -893,18 +893,9 @@ fn recorder_thread_flushes_on_its_own_while_idle() {
     let (h, e) = cube_bytes(100);
     t.write(cube, 0, 1, 2, &h, &e).unwrap();
     let path = dir.path().join("recording.mcap");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-    loop {
-        let rep = read_recording(&path).unwrap();
-        if rep.messages.len() == 1 {
-            break;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "idle chunk never flushed"
-        );
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_until("idle chunk never flushed", || {
+        read_recording(&path).unwrap().messages.len() == 1
+    });
     drop(t); // finishes the file
     assert!(read_recording(&path).unwrap().complete);
 }
@@ -915,13 +906,7 @@ fn recorder_thread_flushes_on_its_own_while_idle() {
 #[test]
 fn recorder_thread_holds_a_frame_until_its_pose_is_recorded() {
     let written = |t: &RecorderThread| t.stats().messages;
-    let wait_for = |t: &RecorderThread, n: u64| {
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-        while written(t) < n {
-            assert!(std::time::Instant::now() < deadline, "never written");
-            std::thread::sleep(std::time::Duration::from_millis(2));
-        }
-    };
+    let wait_for = |t: &RecorderThread, n: u64| wait_until("never written", || written(t) >= n);
     let (h, e) = cube_bytes(1000);
     let dir = tempfile::tempdir().unwrap();
     let cfg = RecorderConfig {
@@ -961,6 +946,15 @@ fn recorder_thread_holds_a_frame_until_its_pose_is_recorded() {
     assert!(rep.complete);
     let seqs: Vec<u32> = rep.messages.iter().map(|m| m.sequence).collect();
     assert_eq!(seqs, [0, 1, 2, 3]);
+}
+
+/// Poll `done` until it holds; fail with `what` after 10 s.
+fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !done() {
+        assert!(std::time::Instant::now() < deadline, "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
 }
 
 fn cube_bytes(n: usize) -> (Vec<u8>, Vec<u8>) {
