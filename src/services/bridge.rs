@@ -21,7 +21,6 @@ use egoradar_types::topics::{visit_topic, Delivery, Health, Topic, TopicVisitor,
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use std::cell::Cell;
-use std::rc::Rc;
 use std::time::Duration;
 
 pub struct Settings {
@@ -39,16 +38,11 @@ trait Bridged: Input {
     fn forward(&self, bridge: &mut Bridge) -> Result<()>;
     /// Whether the bridge runs until this topic ends.
     fn awaits_end(&self) -> bool;
-    /// This topic's publishers have all sent their end of stream.
-    fn ended(&self) -> bool;
 }
 
 struct BridgedTopic<T: Topic> {
     sub: TopicSubscriber<T>,
     outlet: OutletId,
-    /// Set once any awaited topic has ended: from then on a topic that nobody ever published
-    /// is not waited for.
-    pipeline_ending: Rc<Cell<bool>>,
     /// Messages Zenoh refused or failed, logged for the first few.
     failures: Cell<u64>,
 }
@@ -63,11 +57,14 @@ impl<T: Topic> Input for BridgedTopic<T> {
     fn listener(&self) -> &Listener<ipc::Service> {
         self.sub.listener()
     }
+    fn name(&self) -> &str {
+        self.sub.service_name()
+    }
     fn finished(&self) -> bool {
         self.sub.finished()
-            || (self.pipeline_ending.get()
-                && self.sub.received() == 0
-                && self.sub.publishers() == 0)
+    }
+    fn unpublished(&self) -> bool {
+        Input::unpublished(&self.sub)
     }
 }
 
@@ -92,9 +89,6 @@ impl<T: Topic> Bridged for BridgedTopic<T> {
         // Latched topics and health have no end: every process publishes health.
         T::DELIVERY == Delivery::Stream && T::NAME != Health::NAME
     }
-    fn ended(&self) -> bool {
-        self.sub.finished()
-    }
 }
 
 struct Subscribe<'a> {
@@ -102,7 +96,6 @@ struct Subscribe<'a> {
     ctx: &'a ProcessContext,
     bridge: &'a mut Bridge,
     restarted: bool,
-    pipeline_ending: Rc<Cell<bool>>,
 }
 
 impl TopicVisitor for Subscribe<'_> {
@@ -118,7 +111,6 @@ impl TopicVisitor for Subscribe<'_> {
         Ok(Box::new(BridgedTopic {
             sub,
             outlet,
-            pipeline_ending: self.pipeline_ending,
             failures: Cell::new(0),
         }))
     }
@@ -149,7 +141,6 @@ pub fn run(settings: Settings) -> Result<()> {
     }
     let mut bridge = Bridge::open(&config)?;
     let node = ctx.domain.node(&ctx.process)?;
-    let pipeline_ending = Rc::new(Cell::new(false));
     let mut bridged = Vec::new();
     for topic in &config.topics {
         let b = visit_topic(
@@ -159,7 +150,6 @@ pub fn run(settings: Settings) -> Result<()> {
                 ctx: &ctx,
                 bridge: &mut bridge,
                 restarted,
-                pipeline_ending: Rc::clone(&pipeline_ending),
             },
         )
         .ok_or_else(|| anyhow!("unknown topic `{topic}` (known: {})", ALL_TOPICS.join(", ")))??;
@@ -197,7 +187,6 @@ pub fn run(settings: Settings) -> Result<()> {
         bridged: &bridged,
         bridge: Some(bridge),
         final_counters: Vec::new(),
-        pipeline_ending: &pipeline_ending,
     };
     run_service(&ctx, &node, inputs, &mut forwarding)?;
     Ok(())
@@ -209,7 +198,6 @@ struct Forwarding<'a> {
     bridge: Option<Bridge>,
     /// The bridge's counters when it closed, for the last health report.
     final_counters: Vec<(String, u64)>,
-    pipeline_ending: &'a Cell<bool>,
 }
 
 impl Service for Forwarding<'_> {
@@ -219,9 +207,6 @@ impl Service for Forwarding<'_> {
         };
         for b in self.bridged {
             b.forward(bridge)?;
-        }
-        if self.bridged.iter().any(|b| b.awaits_end() && b.ended()) {
-            self.pipeline_ending.set(true);
         }
         Ok(())
     }

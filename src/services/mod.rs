@@ -195,4 +195,7 @@ impl Input for RadarConfigWatch {
     fn finished(&self) -> bool {
         false
     }
+    fn name(&self) -> &str {
+        self.sub.service_name()
+    }
 }

@@ -38,8 +38,14 @@ impl<T: Topic> Input for RecordedTopic<T> {
     fn listener(&self) -> &Listener<ipc::Service> {
         self.sub.listener()
     }
+    fn name(&self) -> &str {
+        self.sub.service_name()
+    }
     fn finished(&self) -> bool {
         self.sub.finished()
+    }
+    fn unpublished(&self) -> bool {
+        Input::unpublished(&self.sub)
     }
 }
 

@@ -34,6 +34,13 @@ pub trait Service: Counters {
 pub trait Input: Counters {
     fn listener(&self) -> &Listener<ipc::Service>;
     fn finished(&self) -> bool;
+    /// The topic's service name, for the log.
+    fn name(&self) -> &str;
+    /// Nothing received and no publisher now: a topic nobody in this run publishes, or one
+    /// whose publishers ended before this subscriber joined (a restarted recorder).
+    fn unpublished(&self) -> bool {
+        false
+    }
 }
 
 impl<T: Topic> Input for TopicSubscriber<T> {
@@ -42,6 +49,12 @@ impl<T: Topic> Input for TopicSubscriber<T> {
     }
     fn finished(&self) -> bool {
         TopicSubscriber::finished(self)
+    }
+    fn name(&self) -> &str {
+        self.service_name()
+    }
+    fn unpublished(&self) -> bool {
+        self.received() == 0 && self.publishers() == 0
     }
 }
 
@@ -72,10 +85,38 @@ impl<'a> Inputs<'a> {
         self.awaited.iter().chain(&self.others).copied()
     }
 
+    /// Every awaited stream has ended.
     fn ended(&self) -> bool {
-        !self.awaited.is_empty() && self.awaited.iter().all(|i| i.finished())
+        !self.awaited.is_empty() && self.still_open().is_some_and(|open| open.is_empty())
+    }
+
+    /// The awaited streams still open, once at least one has ended.
+    fn still_open(&self) -> Option<Vec<&'a str>> {
+        still_open(
+            self.awaited
+                .iter()
+                .map(|i| (i.name(), i.finished(), i.unpublished())),
+        )
     }
 }
+
+/// Of the awaited streams `(name, finished, unpublished)`, those still open, or `None` while
+/// none has ended. Once one has, an unpublished stream is not waited for: its end was either
+/// never coming or sent before this process subscribed.
+fn still_open<'a>(awaited: impl Iterator<Item = (&'a str, bool, bool)>) -> Option<Vec<&'a str>> {
+    let mut any_ended = false;
+    let mut open = Vec::new();
+    for (name, finished, unpublished) in awaited {
+        any_ended |= finished;
+        if !finished && !unpublished {
+            open.push(name);
+        }
+    }
+    any_ended.then_some(open)
+}
+
+/// How long a partly ended set of inputs may wait before the log names what it waits for.
+const WAIT_REPORT: Duration = Duration::from_secs(5);
 
 /// Run `service` on `inputs` until they end or a stop is asked for.
 pub fn run_service(
@@ -89,6 +130,8 @@ pub fn run_service(
     let listeners: Vec<_> = inputs.all().map(|i| i.listener()).collect();
     let _guards = wakeup.attach(&listeners)?;
     ctx.mark_ready()?;
+    // Since when some awaited streams have ended and others not.
+    let mut partly_ended: Option<(std::time::Instant, bool)> = None;
     loop {
         let running = wakeup.wait(TICK)?;
         service.on_wake()?;
@@ -102,6 +145,7 @@ pub fn run_service(
         let mut sources: Vec<&dyn Counters> = inputs.all().map(|i| i as &dyn Counters).collect();
         match ending {
             None => {
+                report_still_open(&inputs, &mut partly_ended);
                 sources.push(&*service);
                 health.tick(&sources, &[])?;
             }
@@ -116,5 +160,53 @@ pub fn run_service(
                 return Ok(why);
             }
         }
+    }
+}
+
+/// A stream that never ends keeps the service, and so the run, alive: say which one.
+fn report_still_open(inputs: &Inputs<'_>, partly_ended: &mut Option<(std::time::Instant, bool)>) {
+    let open = inputs.still_open().unwrap_or_default();
+    if open.is_empty() {
+        *partly_ended = None;
+        return;
+    }
+    let (since, reported) = partly_ended.get_or_insert((std::time::Instant::now(), false));
+    if !*reported && since.elapsed() >= WAIT_REPORT {
+        *reported = true;
+        tracing::warn!(
+            "other inputs ended {:?} ago; still waiting for the end of {}",
+            since.elapsed(),
+            open.join(", ")
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::still_open;
+
+    #[test]
+    fn nothing_ends_before_a_stream_has_ended() {
+        let awaited = [("cube", false, true), ("odometry", false, false)];
+        assert_eq!(still_open(awaited.into_iter()), None);
+    }
+
+    #[test]
+    fn once_one_stream_ended_the_unpublished_ones_are_not_waited_for() {
+        // A restarted recorder: the capture sent its end before the recorder subscribed.
+        let awaited = [
+            ("cube", false, true),
+            ("odometry", true, false),
+            ("trajectory", false, false),
+        ];
+        assert_eq!(still_open(awaited.into_iter()), Some(vec!["trajectory"]));
+        let awaited = [("cube", false, true), ("odometry", true, false)];
+        assert_eq!(still_open(awaited.into_iter()), Some(vec![]));
+    }
+
+    #[test]
+    fn a_stream_that_ended_counts_as_ended_whatever_its_publishers() {
+        let awaited = [("cube", true, true), ("odometry", true, false)];
+        assert_eq!(still_open(awaited.into_iter()), Some(vec![]));
     }
 }
