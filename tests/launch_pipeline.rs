@@ -107,10 +107,12 @@ fn check_range_doppler(messages: &[egoradar_recorder::RecordedMessage], frames: 
 fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chunk() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
+    // 10 s of frames: a restart that takes seconds on a loaded machine still finds the capture
+    // running.
     let child = launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
         .args([
             "--set",
-            "capture.max_frames=50",
+            "capture.max_frames=100",
             "--set",
             "capture.pacing=live",
             "--set",
@@ -120,13 +122,20 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // The recorder writes its pid into its ready file; wait until it has recorded a while.
+    // The recorder writes its pid into its ready file; wait until its file holds 5 cubes.
     let ready = run_dir.join("run").join("recorder.ready");
+    let recorded_cubes = || {
+        read_recording(&run_dir.join("recording.mcap")).map_or(0, |r| {
+            count_by_topic(&r.messages)
+                .get("/egoradar/radar0/cube")
+                .copied()
+                .unwrap_or(0)
+        })
+    };
     let start = Instant::now();
-    while !ready.exists() && start.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(50));
+    while !(ready.exists() && recorded_cubes() >= 5) && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_millis(2000));
     let pid: i32 = std::fs::read_to_string(&ready)
         .unwrap()
         .trim()
@@ -169,7 +178,7 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
         resumed_cubes > 0,
         "the restarted recorder went on recording"
     );
-    assert!(cut_cubes + resumed_cubes <= 50);
+    assert!(cut_cubes + resumed_cubes <= 100);
 }
 
 #[test]

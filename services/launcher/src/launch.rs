@@ -26,6 +26,7 @@ const RESTART_KEYS: &[&str] = &[
     "stop_timeout_s",
     "heartbeat_timeout_s",
     "finish_timeout_s",
+    "drain_timeout_s",
 ];
 const TOP_KEYS: &[&str] = &["launch", "process"];
 /// Keys of a process table read by the launcher; all others go to the service.
@@ -100,6 +101,11 @@ pub struct RestartPolicy {
     /// [`RestartPolicy::heartbeat_limit`]). `None` (`finish_timeout_s = 0`): no limit while
     /// draining.
     pub finish_timeout: Option<Duration>,
+    /// Once the pipeline is draining, a process still running this long after is stuck at
+    /// the end (e.g. waiting for an end of stream that will not come): it is stopped like on
+    /// Ctrl-C, so it closes its outputs, and the run fails naming it. `None`
+    /// (`drain_timeout_s = 0`): it may take as long as it likes.
+    pub drain_timeout: Option<Duration>,
 }
 
 impl Default for RestartPolicy {
@@ -112,6 +118,7 @@ impl Default for RestartPolicy {
             stop_timeout: Duration::from_secs(5),
             heartbeat_timeout: Some(Duration::from_secs(5)),
             finish_timeout: Some(Duration::from_secs(60)),
+            drain_timeout: Some(Duration::from_secs(120)),
         }
     }
 }
@@ -898,6 +905,10 @@ fn parse_restart(
             "finish_timeout_s" => {
                 let t = seconds(v, &field_path("finish_timeout_s"), loc)?;
                 policy.finish_timeout = (!t.is_zero()).then_some(t);
+            }
+            "drain_timeout_s" => {
+                let t = seconds(v, &field_path("drain_timeout_s"), loc)?;
+                policy.drain_timeout = (!t.is_zero()).then_some(t);
             }
             other => {
                 let mut p = path.to_vec();

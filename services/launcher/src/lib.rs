@@ -16,6 +16,8 @@
 //! stop_timeout_s = 5.0              # SIGTERM, then SIGKILL after this
 //! heartbeat_timeout_s = 5.0         # no health report for this long: hung (0: not watched)
 //! finish_timeout_s = 60.0           # the same once end of stream is flowing (0: no limit)
+//! drain_timeout_s = 120.0           # still running this long after draining began: stopped,
+//!                                   # and the run fails (0: no limit)
 //!
 //! [process.recorder]                # one table per process; the key is its name
 //! service = "recorder"              # optional, defaults to the key
@@ -69,6 +71,10 @@
 //!   stream acknowledgements, recordings, metrics, plots): the limit is then
 //!   `finish_timeout_s` (never less than `heartbeat_timeout_s`). A process that
 //!   has exited, or is being stopped, is not watched.
+//! - stuck at the end: a process still running `drain_timeout_s` after the
+//!   pipeline began draining (it reports, but waits for an end of stream that
+//!   will not come) fails the run: everything left is stopped in reverse start
+//!   order, so recordings are closed as on Ctrl-C.
 //! - readiness: a process others wait on, and any restart of a process that has
 //!   been ready before, must create its ready file within
 //!   [`RunOptions::ready_timeout`], or the run fails naming it.

@@ -214,6 +214,8 @@ pub enum FailureReason {
     Hung { silence: Duration, restarts: u32 },
     /// Did not create its ready file in time.
     ReadyTimeout { timeout: Duration },
+    /// Still running its `drain_timeout` after the pipeline began draining.
+    DrainTimeout { timeout: Duration },
     /// Could not be started at all.
     Spawn { message: String },
     /// The operating system failed us while supervising it.
@@ -237,6 +239,11 @@ impl std::fmt::Display for FailureReason {
             FailureReason::ReadyTimeout { timeout } => write!(
                 f,
                 "not ready after {:.1} s (no ready file)",
+                timeout.as_secs_f64()
+            ),
+            FailureReason::DrainTimeout { timeout } => write!(
+                f,
+                "still running {:.1} s after the pipeline began draining (an end of stream that never came?)",
                 timeout.as_secs_f64()
             ),
             FailureReason::Spawn { message } => write!(f, "could not be started: {message}"),
@@ -492,9 +499,9 @@ struct Supervisor<'a> {
     procs: Vec<Proc<'a>>,
     /// Index of the first process never started: starts are strictly in order.
     next_start: usize,
-    /// Set once a process not under `always` exits 0: end of stream is flowing,
-    /// so exit 0 is final for everyone from then on.
-    draining: bool,
+    /// Since when: set once a process not under `always` exits 0: end of stream is
+    /// flowing, so exit 0 is final for everyone from then on.
+    draining: Option<Instant>,
     signal_base: usize,
 }
 
@@ -565,7 +572,7 @@ pub fn run(
         run_dir: run_dir.clone(),
         procs,
         next_start: 0,
-        draining: false,
+        draining: None,
         signal_base,
     };
     tracing::info!(
@@ -803,6 +810,7 @@ impl Supervisor<'_> {
                 Ok(None) => {
                     self.check_ready(i)?;
                     self.check_heartbeat(i)?;
+                    self.check_drain(i)?;
                 }
                 Err(e) => {
                     return Err(Fatal {
@@ -990,6 +998,26 @@ impl Supervisor<'_> {
         Ok(())
     }
 
+    /// A process still running its `drain_timeout` after draining began is stuck at the
+    /// end: the run fails naming it (and [`Supervisor::stop_all`] then stops it).
+    fn check_drain(&mut self, i: usize) -> Result<(), Fatal> {
+        let p = &mut self.procs[i];
+        let (Some(since), Some(timeout)) = (self.draining, p.spec.restart.drain_timeout) else {
+            return Ok(());
+        };
+        if since.elapsed() <= timeout {
+            return Ok(());
+        }
+        p.log_line(&format!(
+            "still running {:.1} s after the pipeline began draining: stopping the run",
+            timeout.as_secs_f64()
+        ));
+        Err(Fatal {
+            process: p.spec.name.clone(),
+            reason: FailureReason::DrainTimeout { timeout },
+        })
+    }
+
     /// Kills a running process whose health reports have stopped for longer than
     /// its limit ([`RestartPolicy::heartbeat_limit`]), then handles it like a crash.
     /// Only an instance that has reported is watched, or, once an earlier instance
@@ -998,7 +1026,7 @@ impl Supervisor<'_> {
     ///
     /// [`RestartPolicy::heartbeat_limit`]: crate::RestartPolicy::heartbeat_limit
     fn check_heartbeat(&mut self, i: usize) -> Result<(), Fatal> {
-        let draining = self.draining;
+        let draining = self.draining.is_some();
         let hooks = self.hooks;
         let p = &mut self.procs[i];
         let Some(limit) = p.spec.restart.heartbeat_limit(draining) else {
@@ -1089,7 +1117,7 @@ impl Supervisor<'_> {
         status: ExitStatus,
         hung: Option<Duration>,
     ) -> Result<(), Fatal> {
-        let draining = self.draining;
+        let draining = self.draining.is_some();
         let p = &mut self.procs[i];
         let State::Running { child, since, .. } = std::mem::replace(&mut p.state, State::Pending)
         else {
@@ -1117,7 +1145,7 @@ impl Supervisor<'_> {
                 tracing::info!(process = %p.spec.name, "finished (exit 0)");
                 p.state = State::Finished;
                 if policy != RestartMode::Always {
-                    self.draining = true;
+                    self.draining.get_or_insert_with(Instant::now);
                 }
                 return Ok(());
             }

@@ -391,6 +391,34 @@ fn always_restarts_exit_zero_until_the_pipeline_drains() {
 }
 
 #[test]
+fn a_process_still_running_long_after_the_pipeline_drained_fails_the_run_and_is_stopped() {
+    fake_program();
+    let dir = tempfile::tempdir().unwrap();
+    // `sink` waits for an end of stream that never comes; `source` has finished.
+    let l = launch(
+        "[launch]\nname = \"stuck\"\n[process.source]\nmode = \"exit0\"\nrun_s = 0.05\n[process.sink]\nmode = \"serve\"\nrestart = { drain_timeout_s = 0.5 }\n",
+    );
+    let opts = options(dir.path());
+    let run_dir = opts.run_dir.clone();
+    let start = Instant::now();
+    let out = run(&l, opts, &NoHooks).unwrap();
+    assert!(start.elapsed() < Duration::from_secs(10), "{out:#?}");
+    match &out.result {
+        RunResult::Failed {
+            process,
+            reason: FailureReason::DrainTimeout { timeout },
+        } => {
+            assert_eq!(process, "sink");
+            assert_eq!(*timeout, Duration::from_millis(500));
+        }
+        other => panic!("expected a drain timeout of sink, got {other:?}"),
+    }
+    // Stopped with SIGTERM, so it could close its outputs.
+    let stopped = std::fs::read_to_string(run_dir.join("stopped.txt")).unwrap();
+    assert_eq!(stopped.trim(), "sink");
+}
+
+#[test]
 fn a_missing_program_fails_the_run_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let l = launch("[launch]\nname = \"noprog\"\n[process.a]\nmode = \"exit0\"\n");
