@@ -389,6 +389,7 @@ pub fn run_cli(
         )?,
         pacing,
         run_dir: std::env::current_dir()?,
+        started_draining: false,
     };
     let node = ctx.domain.node("replay")?;
     let opts = ReplayOptions {

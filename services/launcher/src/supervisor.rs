@@ -902,6 +902,8 @@ impl Supervisor<'_> {
         let launch = self.launch;
         let opts = self.opts;
         let run_dir = self.run_dir.clone();
+        // A process started while end of stream flows need not wait for inputs already gone.
+        let draining = self.draining.is_some();
         let p = &mut self.procs[i];
         let fatal = |p: &Proc, message: String| Fatal {
             process: p.spec.name.clone(),
@@ -926,6 +928,7 @@ impl Supervisor<'_> {
             .env("EGORADAR_DOMAIN", &opts.domain)
             .env("EGORADAR_RUN_DIR", &run_dir)
             .env("EGORADAR_READY_FILE", &p.ready_path)
+            .env("EGORADAR_DRAINING", if draining { "1" } else { "0" })
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)

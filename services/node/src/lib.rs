@@ -32,6 +32,8 @@ pub const ENV_PROCESS: &str = "EGORADAR_PROCESS";
 pub const ENV_RUN_DIR: &str = "EGORADAR_RUN_DIR";
 pub const ENV_READY_FILE: &str = "EGORADAR_READY_FILE";
 pub const ENV_PACING: &str = "EGORADAR_PACING";
+/// Set (`1`) for a process the launcher (re)starts once end of stream is flowing.
+pub const ENV_DRAINING: &str = "EGORADAR_DRAINING";
 
 /// The domain used when none is given: what tools see by default.
 pub const DEFAULT_DOMAIN: &str = "egoradar_";
@@ -195,6 +197,9 @@ pub struct ProcessContext {
     pub domain: Domain,
     pub pacing: Pacing,
     pub run_dir: std::path::PathBuf,
+    /// Started once the pipeline was draining (a restart after end of stream began): an
+    /// input nobody publishes any more will not end, so it is not waited for.
+    pub started_draining: bool,
 }
 
 impl ProcessContext {
@@ -207,6 +212,7 @@ impl ProcessContext {
             run_dir: std::env::var(ENV_RUN_DIR)
                 .map(Into::into)
                 .unwrap_or_else(|_| std::path::PathBuf::from(".")),
+            started_draining: std::env::var(ENV_DRAINING).is_ok_and(|v| v == "1"),
         })
     }
 

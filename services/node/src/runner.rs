@@ -86,25 +86,34 @@ impl<'a> Inputs<'a> {
     }
 
     /// Every awaited stream has ended.
-    fn ended(&self) -> bool {
-        !self.awaited.is_empty() && self.still_open().is_some_and(|open| open.is_empty())
+    fn ended(&self, draining: bool) -> bool {
+        !self.awaited.is_empty()
+            && self
+                .still_open(draining)
+                .is_some_and(|open| open.is_empty())
     }
 
-    /// The awaited streams still open, once at least one has ended.
-    fn still_open(&self) -> Option<Vec<&'a str>> {
+    /// The awaited streams still open, once at least one has ended (or, `draining`, from the
+    /// start).
+    fn still_open(&self, draining: bool) -> Option<Vec<&'a str>> {
         still_open(
             self.awaited
                 .iter()
                 .map(|i| (i.name(), i.finished(), i.unpublished())),
+            draining,
         )
     }
 }
 
 /// Of the awaited streams `(name, finished, unpublished)`, those still open, or `None` while
-/// none has ended. Once one has, an unpublished stream is not waited for: its end was either
-/// never coming or sent before this process subscribed.
-fn still_open<'a>(awaited: impl Iterator<Item = (&'a str, bool, bool)>) -> Option<Vec<&'a str>> {
-    let mut any_ended = false;
+/// none has ended. Once one has, or in a process started while the pipeline was `draining`,
+/// an unpublished stream is not waited for: its end was either never coming or sent before
+/// this process subscribed.
+fn still_open<'a>(
+    awaited: impl Iterator<Item = (&'a str, bool, bool)>,
+    draining: bool,
+) -> Option<Vec<&'a str>> {
+    let mut any_ended = draining;
     let mut open = Vec::new();
     for (name, finished, unpublished) in awaited {
         any_ended |= finished;
@@ -135,7 +144,7 @@ pub fn run_service(
     loop {
         let running = wakeup.wait(TICK)?;
         service.on_wake()?;
-        let ending = if inputs.ended() {
+        let ending = if inputs.ended(ctx.started_draining) {
             Some(Ending::EndOfStream)
         } else if !running {
             Some(Ending::Stopped)
@@ -145,7 +154,7 @@ pub fn run_service(
         let mut sources: Vec<&dyn Counters> = inputs.all().map(|i| i as &dyn Counters).collect();
         match ending {
             None => {
-                report_still_open(&inputs, &mut partly_ended);
+                report_still_open(&inputs, ctx.started_draining, &mut partly_ended);
                 sources.push(&*service);
                 health.tick(&sources, &[])?;
             }
@@ -164,8 +173,12 @@ pub fn run_service(
 }
 
 /// A stream that never ends keeps the service, and so the run, alive: say which one.
-fn report_still_open(inputs: &Inputs<'_>, partly_ended: &mut Option<(std::time::Instant, bool)>) {
-    let open = inputs.still_open().unwrap_or_default();
+fn report_still_open(
+    inputs: &Inputs<'_>,
+    draining: bool,
+    partly_ended: &mut Option<(std::time::Instant, bool)>,
+) {
+    let open = inputs.still_open(draining).unwrap_or_default();
     if open.is_empty() {
         *partly_ended = None;
         return;
@@ -188,7 +201,7 @@ mod tests {
     #[test]
     fn nothing_ends_before_a_stream_has_ended() {
         let awaited = [("cube", false, true), ("odometry", false, false)];
-        assert_eq!(still_open(awaited.into_iter()), None);
+        assert_eq!(still_open(awaited.into_iter(), false), None);
     }
 
     #[test]
@@ -199,14 +212,26 @@ mod tests {
             ("odometry", true, false),
             ("trajectory", false, false),
         ];
-        assert_eq!(still_open(awaited.into_iter()), Some(vec!["trajectory"]));
+        assert_eq!(
+            still_open(awaited.into_iter(), false),
+            Some(vec!["trajectory"])
+        );
         let awaited = [("cube", false, true), ("odometry", true, false)];
-        assert_eq!(still_open(awaited.into_iter()), Some(vec![]));
+        assert_eq!(still_open(awaited.into_iter(), false), Some(vec![]));
+    }
+
+    #[test]
+    fn a_process_restarted_while_draining_does_not_wait_for_an_unpublished_stream() {
+        // A DSP killed after the capture's end: its restart finds no capture any more.
+        let awaited = [("cube", false, true)];
+        assert_eq!(still_open(awaited.into_iter(), true), Some(vec![]));
+        let awaited = [("cube", false, false)];
+        assert_eq!(still_open(awaited.into_iter(), true), Some(vec!["cube"]));
     }
 
     #[test]
     fn a_stream_that_ended_counts_as_ended_whatever_its_publishers() {
         let awaited = [("cube", true, true), ("odometry", true, false)];
-        assert_eq!(still_open(awaited.into_iter()), Some(vec![]));
+        assert_eq!(still_open(awaited.into_iter(), false), Some(vec![]));
     }
 }
