@@ -331,6 +331,8 @@ fn run_fault(process: &str, fault: Fault, pacing: Pacing) {
     let started = Instant::now();
     let mut launcher = Launcher(
         launch(launch_file("wheelchair-1kmh.toml"), &run_dir)
+            // The launcher's own 5 s watch: a stopped process is to be killed as hung.
+            .args(["--set", "launch.restart.heartbeat_timeout_s=5"])
             .arg("--set")
             .arg(format!("capture.max_frames={frames}"))
             .arg("--set")

@@ -18,11 +18,24 @@ pub fn egoradar() -> Command {
 }
 
 /// `egoradar launch FILE --run-dir DIR`, ready for more arguments.
+/// `egoradar launch FILE --run-dir DIR`, with a heartbeat watch of 20 s: on a loaded CI
+/// machine a niced process can go 5 s without a report, and a pipeline test is about what the
+/// pipeline writes, not about hang detection (the fault tests set the launch file's 5 s again).
 pub fn launch(file: impl AsRef<std::ffi::OsStr>, run_dir: impl AsRef<std::ffi::OsStr>) -> Command {
     let mut c = egoradar();
-    c.arg("launch").arg(file).arg("--run-dir").arg(run_dir);
+    c.arg("launch")
+        .arg(file)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .args([
+            "--set",
+            &format!("launch.restart.heartbeat_timeout_s={LOADED_HEARTBEAT_TIMEOUT_S}"),
+        ]);
     c
 }
+
+/// The heartbeat timeout [`launch`] sets.
+pub const LOADED_HEARTBEAT_TIMEOUT_S: f64 = 20.0;
 
 pub fn launch_file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
