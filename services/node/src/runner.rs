@@ -85,43 +85,38 @@ impl<'a> Inputs<'a> {
         self.awaited.iter().chain(&self.others).copied()
     }
 
-    /// Every awaited stream has ended.
-    fn ended(&self, draining: bool) -> bool {
-        !self.awaited.is_empty()
-            && self
-                .still_open(draining)
-                .is_some_and(|open| open.is_empty())
-    }
-
     /// The awaited streams still open, once at least one has ended (or, `draining`, from the
-    /// start).
+    /// start); `Some(empty)` when every one has. Computed once per wake: it is the loop's test.
     fn still_open(&self, draining: bool) -> Option<Vec<&'a str>> {
+        if self.awaited.is_empty() {
+            return None;
+        }
         still_open(
-            self.awaited
-                .iter()
-                .map(|i| (i.name(), i.finished(), i.unpublished())),
+            self.awaited.iter().map(|i| (i.name(), i.finished())),
             draining,
+            |k| self.awaited[k].unpublished(),
         )
     }
 }
 
-/// Of the awaited streams `(name, finished, unpublished)`, those still open, or `None` while
-/// none has ended. Once one has, or in a process started while the pipeline was `draining`,
-/// an unpublished stream is not waited for: its end was either never coming or sent before
-/// this process subscribed.
+/// Of the awaited streams `(name, finished)`, those still open, or `None` while none has
+/// ended. Once one has, or in a process started while the pipeline was `draining`, an
+/// `unpublished` stream (asked only then: it reads the publishers) is not waited for: its end
+/// was either never coming or sent before this process subscribed.
 fn still_open<'a>(
-    awaited: impl Iterator<Item = (&'a str, bool, bool)>,
+    awaited: impl Iterator<Item = (&'a str, bool)> + Clone,
     draining: bool,
+    unpublished: impl Fn(usize) -> bool,
 ) -> Option<Vec<&'a str>> {
-    let mut any_ended = draining;
-    let mut open = Vec::new();
-    for (name, finished, unpublished) in awaited {
-        any_ended |= finished;
-        if !finished && !unpublished {
-            open.push(name);
-        }
+    if !draining && !awaited.clone().any(|(_, finished)| finished) {
+        return None;
     }
-    any_ended.then_some(open)
+    let open = awaited
+        .enumerate()
+        .filter(|&(k, (_, finished))| !finished && !unpublished(k))
+        .map(|(_, (name, _))| name)
+        .collect();
+    Some(open)
 }
 
 /// How long a partly ended set of inputs may wait before the log names what it waits for.
@@ -144,7 +139,8 @@ pub fn run_service(
     loop {
         let running = wakeup.wait(TICK)?;
         service.on_wake()?;
-        let ending = if inputs.ended(ctx.started_draining) {
+        let open = inputs.still_open(ctx.started_draining);
+        let ending = if open.as_ref().is_some_and(Vec::is_empty) {
             Some(Ending::EndOfStream)
         } else if !running {
             Some(Ending::Stopped)
@@ -154,7 +150,7 @@ pub fn run_service(
         let mut sources: Vec<&dyn Counters> = inputs.all().map(|i| i as &dyn Counters).collect();
         match ending {
             None => {
-                report_still_open(&inputs, ctx.started_draining, &mut partly_ended);
+                report_still_open(open.unwrap_or_default(), &mut partly_ended);
                 sources.push(&*service);
                 health.tick(&sources, &[])?;
             }
@@ -173,12 +169,7 @@ pub fn run_service(
 }
 
 /// A stream that never ends keeps the service, and so the run, alive: say which one.
-fn report_still_open(
-    inputs: &Inputs<'_>,
-    draining: bool,
-    partly_ended: &mut Option<(std::time::Instant, bool)>,
-) {
-    let open = inputs.still_open(draining).unwrap_or_default();
+fn report_still_open(open: Vec<&str>, partly_ended: &mut Option<(std::time::Instant, bool)>) {
     if open.is_empty() {
         *partly_ended = None;
         return;
@@ -187,7 +178,7 @@ fn report_still_open(
     if !*reported && since.elapsed() >= WAIT_REPORT {
         *reported = true;
         tracing::warn!(
-            "other inputs ended {:?} ago; still waiting for the end of {}",
+            "still waiting {:?} for the end of {}",
             since.elapsed(),
             open.join(", ")
         );
@@ -196,12 +187,29 @@ fn report_still_open(
 
 #[cfg(test)]
 mod tests {
-    use super::still_open;
+    /// `still_open` over `(name, finished, unpublished)` triples.
+    fn open_of(
+        awaited: &[(&'static str, bool, bool)],
+        draining: bool,
+    ) -> Option<Vec<&'static str>> {
+        super::still_open(
+            awaited.iter().map(|&(name, finished, _)| (name, finished)),
+            draining,
+            |k| awaited[k].2,
+        )
+    }
 
     #[test]
     fn nothing_ends_before_a_stream_has_ended() {
         let awaited = [("cube", false, true), ("odometry", false, false)];
-        assert_eq!(still_open(awaited.into_iter(), false), None);
+        assert_eq!(open_of(&awaited, false), None);
+        // The publishers are not read until then.
+        let unasked = super::still_open(
+            awaited.iter().map(|&(name, finished, _)| (name, finished)),
+            false,
+            |_| panic!("unpublished asked before any stream ended"),
+        );
+        assert_eq!(unasked, None);
     }
 
     #[test]
@@ -212,26 +220,23 @@ mod tests {
             ("odometry", true, false),
             ("trajectory", false, false),
         ];
-        assert_eq!(
-            still_open(awaited.into_iter(), false),
-            Some(vec!["trajectory"])
-        );
+        assert_eq!(open_of(&awaited, false), Some(vec!["trajectory"]));
         let awaited = [("cube", false, true), ("odometry", true, false)];
-        assert_eq!(still_open(awaited.into_iter(), false), Some(vec![]));
+        assert_eq!(open_of(&awaited, false), Some(vec![]));
     }
 
     #[test]
     fn a_process_restarted_while_draining_does_not_wait_for_an_unpublished_stream() {
         // A DSP killed after the capture's end: its restart finds no capture any more.
         let awaited = [("cube", false, true)];
-        assert_eq!(still_open(awaited.into_iter(), true), Some(vec![]));
+        assert_eq!(open_of(&awaited, true), Some(vec![]));
         let awaited = [("cube", false, false)];
-        assert_eq!(still_open(awaited.into_iter(), true), Some(vec!["cube"]));
+        assert_eq!(open_of(&awaited, true), Some(vec!["cube"]));
     }
 
     #[test]
     fn a_stream_that_ended_counts_as_ended_whatever_its_publishers() {
         let awaited = [("cube", true, true), ("odometry", true, false)];
-        assert_eq!(still_open(awaited.into_iter(), false), Some(vec![]));
+        assert_eq!(open_of(&awaited, false), Some(vec![]));
     }
 }
