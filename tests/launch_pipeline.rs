@@ -103,6 +103,14 @@ fn check_range_doppler(messages: &[egoradar_recorder::RecordedMessage], frames: 
     }
 }
 
+/// Cubes among a recording's messages.
+fn cube_count(messages: &[egoradar_recorder::RecordedMessage]) -> usize {
+    count_by_topic(messages)
+        .get("/egoradar/radar0/cube")
+        .copied()
+        .unwrap_or(0)
+}
+
 #[test]
 fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chunk() {
     let tmp = tempfile::tempdir().unwrap();
@@ -124,14 +132,8 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
         .unwrap();
     // The recorder writes its pid into its ready file; wait until its file holds 5 cubes.
     let ready = run_dir.join("run").join("recorder.ready");
-    let recorded_cubes = || {
-        read_recording(&run_dir.join("recording.mcap")).map_or(0, |r| {
-            count_by_topic(&r.messages)
-                .get("/egoradar/radar0/cube")
-                .copied()
-                .unwrap_or(0)
-        })
-    };
+    let recorded_cubes =
+        || read_recording(&run_dir.join("recording.mcap")).map_or(0, |r| cube_count(&r.messages));
     let start = Instant::now();
     while !(ready.exists() && recorded_cubes() >= 5) && start.elapsed() < Duration::from_secs(60) {
         std::thread::sleep(Duration::from_millis(100));
@@ -159,10 +161,7 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
 
     let cut = read_recording(&run_dir.join("recording.mcap")).unwrap();
     assert!(!cut.complete, "the killed recorder's file has no summary");
-    let cut_cubes = count_by_topic(&cut.messages)
-        .get("/egoradar/radar0/cube")
-        .copied()
-        .unwrap_or(0);
+    let cut_cubes = cube_count(&cut.messages);
     assert!(
         cut_cubes >= 5,
         "the cut file reads up to its last chunk: {cut_cubes} cubes\n{}",
@@ -170,10 +169,7 @@ fn a_recorder_killed_mid_run_is_restarted_and_its_cut_file_reads_to_the_last_chu
     );
     let resumed = read_recording(&run_dir.join("recording_001.mcap")).unwrap();
     assert!(resumed.complete);
-    let resumed_cubes = count_by_topic(&resumed.messages)
-        .get("/egoradar/radar0/cube")
-        .copied()
-        .unwrap_or(0);
+    let resumed_cubes = cube_count(&resumed.messages);
     assert!(
         resumed_cubes > 0,
         "the restarted recorder went on recording"
@@ -261,10 +257,7 @@ fn sigterm_stops_the_pipeline_cleanly_and_the_recording_is_closed() {
         report.complete,
         "the recorder closed its file on the way out"
     );
-    let cubes = count_by_topic(&report.messages)
-        .get("/egoradar/radar0/cube")
-        .copied()
-        .unwrap_or(0);
+    let cubes = cube_count(&report.messages);
     assert!(
         (5..360).contains(&cubes),
         "{cubes} cubes in about 1.5 s of real time"

@@ -17,10 +17,10 @@ pub fn egoradar() -> Command {
     c
 }
 
-/// `egoradar launch FILE --run-dir DIR`, ready for more arguments.
-/// `egoradar launch FILE --run-dir DIR`, with a heartbeat watch of 20 s: on a loaded CI
-/// machine a niced process can go 5 s without a report, and a pipeline test is about what the
-/// pipeline writes, not about hang detection (the fault tests set the launch file's 5 s again).
+/// `egoradar launch FILE --run-dir DIR`, ready for more arguments, with a heartbeat watch of
+/// 20 s: on a loaded CI machine a niced process can go 5 s without a report, and a pipeline
+/// test is about what the pipeline writes, not about hang detection (the fault tests set the
+/// launch file's 5 s again).
 pub fn launch(file: impl AsRef<std::ffi::OsStr>, run_dir: impl AsRef<std::ffi::OsStr>) -> Command {
     let mut c = egoradar();
     c.arg("launch")
