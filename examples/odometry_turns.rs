@@ -213,7 +213,13 @@ fn run_fused(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)
                 est.push(estimate(
                     stamp,
                     out.odometry.pose,
-                    format!("{:?}", out.sources),
+                    format!(
+                        "{:?}, {} tracks, {} detections, turn {:+.2}°",
+                        out.sources,
+                        tracks.len(),
+                        frame.detections.len(),
+                        frame.turn.map_or(f64::NAN, |t| t.yaw_rad.to_degrees())
+                    ),
                 ));
             }
             Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),

@@ -159,7 +159,9 @@ impl Tracker {
         self.turn_detections.clear();
         self.turn_detections.extend(self.meas.iter().map(|m| m.z));
         let cfg = &self.cfg.turn_search;
-        let max_turn = (cfg.max_yaw_rate_dps.to_radians() * dt).min(std::f64::consts::FRAC_PI_2);
+        let max_turn = (cfg.max_yaw_rate_dps.to_radians() * dt)
+            .min(cfg.max_turn_per_frame_deg.to_radians())
+            .min(std::f64::consts::FRAC_PI_2);
         let Some((phi, support)) = estimate_turn(
             cfg,
             &self.turn_tracks,

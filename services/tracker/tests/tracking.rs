@@ -450,3 +450,67 @@ fn without_ego_motion_the_tracker_finds_the_turn_itself() {
     assert!(err < 0.05, "worst track error {err} m");
     assert!(err < 0.5 * err_blind, "{err} vs {err_blind}");
 }
+
+/// A wheelchair drives straight at 3 km/h for half a second among posts, then turns at
+/// 90 °/s (a corner of 0.53 m radius): with the default search the tracker finds each
+/// frame's 9° turn from its tracks, to 0.1°. (Searched only to 60 °/s, as before, the
+/// corner's 9° lay beyond the edge and no turn was reported.)
+#[test]
+fn a_90_dps_corner_is_found_by_the_default_turn_search() {
+    let cfg = TrackerConfig {
+        ego_rotation: true,
+        snr_scaling: false,
+        ..TrackerConfig::default()
+    };
+    let mut tr = Tracker::new(cfg).unwrap();
+    // Posts all around, at ranges that differ (a turn keeps each one's range).
+    let posts: Vec<[f64; 2]> = (0..24)
+        .map(|i| {
+            let a = (i as f64 * 15.0).to_radians();
+            let r = 2.5 + 0.41 * (i % 8) as f64;
+            [r * a.cos(), r * a.sin()]
+        })
+        .collect();
+    let (v, rate) = (3.0 / 3.6, 90f64.to_radians());
+    let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
+    let mut found = 0;
+    for k in 0..15u64 {
+        let turning = k > 5;
+        if k > 0 {
+            // Unicycle over the last 0.1 s, in fine sub-steps.
+            let w = if turning { rate } else { 0.0 };
+            for _ in 0..100 {
+                x += v * yaw.cos() * 1e-3;
+                y += v * yaw.sin() * 1e-3;
+                yaw += w * 1e-3;
+            }
+        }
+        let ego = EgoMotion {
+            vx_mps: v,
+            ..Default::default()
+        };
+        let (s, c) = yaw.sin_cos();
+        let dets: Vec<Detection> = posts
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p[0] - x, p[1] - y);
+                let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
+                det(bx, by, static_vr(bx, by, &ego))
+            })
+            .filter(|d| d.azimuth_rad.abs() < 1.0)
+            .collect();
+        tr.update(k * DT_NS, &dets, None).unwrap();
+        if turning && k > 6 {
+            let turn = tr
+                .last_estimated_turn()
+                .unwrap_or_else(|| panic!("frame {k}: no turn found"));
+            assert!(
+                (turn.yaw_rad.to_degrees() - 9.0).abs() < 0.1,
+                "frame {k}: turn {}°",
+                turn.yaw_rad.to_degrees()
+            );
+            found += 1;
+        }
+    }
+    assert_eq!(found, 8);
+}
