@@ -336,3 +336,23 @@ fn iwr1443_an_elevated_scatterer_shows_at_the_compressed_azimuth_with_its_elevat
         assert!(off < 0.1, "az {az}° el {el}°: at {got:?}, truly {truth:?}");
     }
 }
+
+/// The Doppler sub-bin refinement across a bin and beyond: a scatterer closing at 0 to
+/// 0.64 m/s (0 to 3.6 bins) is found within 0.03 bin (measured at most 0.016: the log-parabola
+/// on the windowed lobe), so the ego-velocity's scale is not set by the refinement.
+#[test]
+fn wheelchair_doppler_is_refined_to_three_hundredths_of_a_bin_across_a_sweep() {
+    let radar = RadarConfig::preset("wheelchair-79g").unwrap();
+    let mut p = Processor::new(&radar, &DspConfig::default()).unwrap();
+    for i in 0..=8 {
+        let v = -0.08 * i as f64;
+        p.process_samples(&render(&one_target(&radar, 4.0, v, 10.0, 11)));
+        let det = strongest(&p.output().detections);
+        let m = expected_doppler_bin(&radar, v);
+        assert!(
+            (det.doppler_bin as f64 - m).abs() < 0.03,
+            "{v} m/s: Doppler bin {} where {m:.3}",
+            det.doppler_bin
+        );
+    }
+}
