@@ -328,6 +328,21 @@ fn doppler_alone_suppresses_the_ghost_before_any_odometry() {
     assert_eq!(confirmed(tr.all_tracks()).len(), 6);
 }
 
+/// The detections of static `posts` (odom) from a platform at `pose` (x, y, yaw) moving at
+/// `ego`: each post in its base_link, within ±1 rad of boresight.
+fn posts_seen_from(posts: &[[f64; 2]], pose: [f64; 3], ego: &EgoMotion) -> Vec<Detection> {
+    let (s, c) = pose[2].sin_cos();
+    posts
+        .iter()
+        .map(|p| {
+            let (dx, dy) = (p[0] - pose[0], p[1] - pose[1]);
+            let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
+            det(x, y, static_vr(x, y, ego))
+        })
+        .filter(|d| d.azimuth_rad.abs() < 1.0)
+        .collect()
+}
+
 /// A drone turning at 20 °/s while flying 1 m/s past six posts: the posts sweep across the
 /// field of view on arcs. The tracker is given the ego-motion, or (`given_ego` false) finds
 /// the speed from the Doppler and the turn from the tracks (`turn_search`). (Returns the
@@ -373,16 +388,7 @@ fn turning_run_searching(
         let yaw = ego.yaw_rate_rps * t;
         let r = ego.vx_mps / ego.yaw_rate_rps;
         let (px, py) = (r * yaw.sin(), r * (1.0 - yaw.cos()));
-        let (s, c) = yaw.sin_cos();
-        let dets: Vec<Detection> = posts
-            .iter()
-            .map(|p| {
-                let (dx, dy) = (p[0] - px, p[1] - py);
-                let (x, y) = (c * dx + s * dy, -s * dx + c * dy);
-                det(x, y, static_vr(x, y, &ego))
-            })
-            .filter(|d| d.azimuth_rad.abs() < 1.0)
-            .collect();
+        let dets = posts_seen_from(&posts, [px, py, yaw], &ego);
         let out = confirmed(
             tr.update(k * DT_NS, &dets, given_ego.then_some(ego))
                 .unwrap(),
@@ -472,6 +478,10 @@ fn a_90_dps_corner_is_found_by_the_default_turn_search() {
         })
         .collect();
     let (v, rate) = (3.0 / 3.6, 90f64.to_radians());
+    let ego = EgoMotion {
+        vx_mps: v,
+        ..Default::default()
+    };
     let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
     let mut found = 0;
     for k in 0..15u64 {
@@ -485,20 +495,7 @@ fn a_90_dps_corner_is_found_by_the_default_turn_search() {
                 yaw += w * 1e-3;
             }
         }
-        let ego = EgoMotion {
-            vx_mps: v,
-            ..Default::default()
-        };
-        let (s, c) = yaw.sin_cos();
-        let dets: Vec<Detection> = posts
-            .iter()
-            .map(|p| {
-                let (dx, dy) = (p[0] - x, p[1] - y);
-                let (bx, by) = (c * dx + s * dy, -s * dx + c * dy);
-                det(bx, by, static_vr(bx, by, &ego))
-            })
-            .filter(|d| d.azimuth_rad.abs() < 1.0)
-            .collect();
+        let dets = posts_seen_from(&posts, [x, y, yaw], &ego);
         tr.update(k * DT_NS, &dets, None).unwrap();
         if turning && k > 6 {
             let turn = tr
