@@ -464,21 +464,19 @@ fn main() -> Result<()> {
         (seg_sq / segs.max(1) as f64).sqrt().to_degrees(),
         (yaw_err2 / (pairs.len() - 1) as f64).sqrt().to_degrees()
     );
-    // The distance travelled by each (a scale error shows here) and the mean position error.
-    let (mut d_gt, mut d_est, mut err) = (0.0, 0.0, 0.0);
-    for w in pairs.windows(2) {
-        let (a, b) = (w[0], w[1]);
-        d_gt += (gt[b.0].x - gt[a.0].x).hypot(gt[b.0].y - gt[a.0].y);
-        d_est += (est[b.1].x - est[a.1].x).hypot(est[b.1].y - est[a.1].y);
-    }
-    for &(g, e) in &pairs {
-        err += (gt[g].x - est[e].x).hypot(gt[g].y - est[e].y);
-    }
+    // The distance travelled by each (a scale error shows here) and the mean position error,
+    // as the evaluator computes them for metrics.json.
+    let m = egoradar_eval::evaluate(&gt, &est, &egoradar_eval::EvalOptions::default())?;
+    let d_est: f64 = pairs
+        .windows(2)
+        .map(|w| (est[w[1].1].x - est[w[0].1].x).hypot(est[w[1].1].y - est[w[0].1].y))
+        .sum();
     println!(
-        "distance {d_gt:.3} m true, {d_est:.3} m estimated (×{:.4}); mean position error {:.4} m ({:.2} % of the distance)",
-        d_est / d_gt.max(f64::MIN_POSITIVE),
-        err / pairs.len() as f64,
-        100.0 * err / pairs.len() as f64 / d_gt.max(f64::MIN_POSITIVE)
+        "distance {:.3} m true, {d_est:.3} m estimated (×{:.4}); mean position error {:.4} m ({:.2} % of the distance)",
+        m.path_length_m,
+        d_est / m.path_length_m.max(f64::MIN_POSITIVE),
+        m.ate_mean_m,
+        100.0 * m.ate_mean_m / m.path_length_m.max(f64::MIN_POSITIVE)
     );
     Ok(())
 }
