@@ -4,8 +4,11 @@
 //! seconds instead of re-simulating the radar.
 //!
 //! ```text
-//! cargo run --release --example loop_closure_offline -- RUN_DIR [--export FILE] [--quiet] [key=value ...]
+//! cargo run --release --example loop_closure_offline -- RUN_DIR [--export FILE] [--quiet] [--truth] [key=value ...]
 //! ```
+//! Each accepted edge is printed with its error against the ground truth; `--truth` also
+//! prints the true relative pose of every rejected place candidate next to why it was
+//! rejected.
 //! `key=value` are TOML lines of the optimiser's section (`place.min_score=0.4`,
 //! `loops.min_run=50`). `--export FILE` writes the inputs as the compact sequence text that
 //! `egoradar_optimiser::offline` replays (the tests' data).
@@ -66,14 +69,17 @@ fn add(reader: &mut TypedReader, m: &RecordedMessage, out: &mut Vec<Record>) -> 
 }
 
 fn main() -> Result<()> {
-    let usage = "usage: loop_closure_offline RUN_DIR [--export FILE] [--quiet] [key=value ...]";
+    let usage =
+        "usage: loop_closure_offline RUN_DIR [--export FILE] [--quiet] [--truth] [key=value ...]";
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().context(usage)?);
     let (mut export, mut quiet, mut settings) = (None, false, Vec::new());
+    let mut truth_of_candidates = false;
     while let Some(a) = args.next() {
         match a.as_str() {
             "--export" => export = Some(PathBuf::from(args.next().context(usage)?)),
             "--quiet" => quiet = true,
+            "--truth" => truth_of_candidates = true,
             _ => settings.push(a),
         }
     }
@@ -121,13 +127,60 @@ fn main() -> Result<()> {
     }
     let r = replay(&records, &cfg)?;
     if !quiet {
+        let truth: std::collections::HashMap<u64, Se2> = records
+            .iter()
+            .filter_map(|r| match r {
+                Record::GroundTruth(t, p) => Some((*t, *p)),
+                _ => None,
+            })
+            .collect();
         for n in &r.notes {
             println!("{n}");
         }
+        if truth_of_candidates {
+            for n in &r.notes {
+                let Some(rest) = n.strip_prefix("place candidate ") else {
+                    continue;
+                };
+                let mut it = rest.split_whitespace();
+                let (Some(m), _, Some(q)) = (it.next(), it.next(), it.next()) else {
+                    continue;
+                };
+                let (Ok(m), Ok(q)) = (m.parse::<usize>(), q.parse::<usize>()) else {
+                    continue;
+                };
+                let (Some(a), Some(b)) = (
+                    r.stamps.get(m).and_then(|s| truth.get(s)),
+                    r.stamps.get(q).and_then(|s| truth.get(s)),
+                ) else {
+                    continue;
+                };
+                let t = a.inverse().compose(b);
+                println!(
+                    "truth {m} -> {q}: ({:.2}, {:.2}, {:.1}°) | {}",
+                    t.x,
+                    t.y,
+                    t.yaw.to_degrees(),
+                    &rest[rest.find("rejected").unwrap_or(0)..]
+                );
+            }
+        }
         for l in &r.loops {
             let c = &l.closure;
+            // The edge's error against the ground-truth relative pose of its two frames.
+            let error = match (truth.get(&c.from_stamp_ns), truth.get(&c.to_stamp_ns)) {
+                (Some(a), Some(b)) => {
+                    let e = a
+                        .inverse()
+                        .compose(b)
+                        .inverse()
+                        .compose(&Se2::new(c.dx_m, c.dy_m, c.dyaw_rad));
+                    format!(", error {:.2} m {:.2}°", e.x.hypot(e.y), e.yaw.to_degrees())
+                }
+                _ => String::new(),
+            };
             println!(
-                "{:8} {:5} -> {:5} run {:3}: ({:.2}, {:.2}, {:.1}°)",
+                "{:8} {:5} -> {:5} run {:3}: ({:.2}, {:.2}, {:.1}°){error}",
                 kind_name(l.kind),
                 c.from_seq,
                 c.to_seq,

@@ -63,6 +63,98 @@ pub struct PlaceConfig {
     /// Candidates registered per frame at most (the longest runs first): a bounded cost per
     /// frame whatever the descriptor proposes.
     pub max_registrations_per_frame: usize,
+    pub aisle: AisleConfig,
+}
+
+/// A match that is ambiguous only along an aisle still fixes the heading and the offset
+/// across the aisle.
+///
+/// Why: in aisles of identical rack bays a place registered again peaks once per bay along
+/// the aisle, at one heading and one lateral offset; which peak is best also depends on the
+/// viewpoint (from the other way round the radar sees the other end of each bay first), so
+/// on warehouse flight 2 the best peak was 0.9–1.8 m along the aisle from the truth while
+/// the odometry's estimate was within 0.2 m. Refusing such a match (as ambiguous) throws away
+/// a heading measured to a degree; accepting its translation along the aisle would be wrong.
+/// So the edge keeps the measured heading and cross-aisle offset, takes the estimate's
+/// position along the aisle, and says so in its covariance.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AisleConfig {
+    pub enabled: bool,
+    /// The older local map is an aisle when its points spread this many times more along
+    /// their principal axis than across it.
+    pub min_elongation: f64,
+    /// The second peak lies along that axis: within this of the line through the best one,
+    /// m, and at its heading within this, deg.
+    pub max_across_m: f64,
+    pub max_yaw_deg: f64,
+    /// The edge's standard deviations along the aisle, m (a few bays), and in heading, deg
+    /// (twice a whole match's: where the view repeats along the aisle, which end of a bay
+    /// the radar sees first also tilts the map a little; such edges on warehouse flight 2
+    /// were up to 1.7° off).
+    pub sigma_along_m: f64,
+    pub sigma_deg: f64,
+}
+
+impl Default for AisleConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            min_elongation: 1.5,
+            max_across_m: 0.2,
+            max_yaw_deg: 1.0,
+            sigma_along_m: 2.0,
+            sigma_deg: 1.5,
+        }
+    }
+}
+
+/// What a place registration fixes: the whole relative pose, or only the heading and the
+/// offset across an aisle (`along`: the aisle's unit direction in the older frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fixes {
+    Pose,
+    AcrossAisle { along: [f64; 2] },
+}
+
+impl Fixes {
+    /// The part of a translation (older frame) that the registration measures.
+    fn measured(&self, d: [f64; 2]) -> [f64; 2] {
+        match self {
+            Fixes::Pose => d,
+            Fixes::AcrossAisle { along: a } => {
+                let t = d[0] * a[0] + d[1] * a[1];
+                [d[0] - t * a[0], d[1] - t * a[1]]
+            }
+        }
+    }
+}
+
+/// The unit principal axis of `points`, when they spread `min_elongation` times more along it
+/// than across it.
+fn aisle_axis(points: &[[f64; 2]], min_elongation: f64) -> Option<[f64; 2]> {
+    let n = points.len() as f64;
+    if n < 3.0 {
+        return None;
+    }
+    let (mx, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p[0] / n, y + p[1] / n));
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let half_trace = 0.5 * (sxx + syy);
+    let root = (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
+    let (big, small) = (half_trace + root, half_trace - root);
+    if !(small > 0.0 && big >= min_elongation.powi(2) * small) {
+        return None;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    Some([angle.cos(), angle.sin()])
 }
 
 impl Default for PlaceConfig {
@@ -94,6 +186,7 @@ impl Default for PlaceConfig {
             sigma_m: 0.1,
             sigma_deg: 0.75,
             max_registrations_per_frame: 2,
+            aisle: AisleConfig::default(),
         }
     }
 }
@@ -115,6 +208,18 @@ impl PlaceConfig {
             }
         }
         LoopDetector::new(self.detector).map_err(|e| e.to_string())?;
+        let a = &self.aisle;
+        for (name, v) in [
+            ("min_elongation", a.min_elongation),
+            ("max_across_m", a.max_across_m),
+            ("max_yaw_deg", a.max_yaw_deg),
+            ("sigma_along_m", a.sigma_along_m),
+            ("sigma_deg", a.sigma_deg),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("place.aisle.{name} must be positive, got {v}"));
+            }
+        }
         Ok(())
     }
 }
@@ -423,8 +528,13 @@ impl LoopCloser {
     }
 
     /// Register the local maps of detector frames `m` (older, both sides of it) and `q`
-    /// (newer, the frames before it); the registration and the estimate it started from.
-    fn register_pair(&self, m: usize, q: usize) -> Result<(Registration, Se2), String> {
+    /// (newer, the frames before it); the registration, the estimate it started from and the
+    /// older map's aisle axis, if it is an aisle.
+    fn register_pair(
+        &self,
+        m: usize,
+        q: usize,
+    ) -> Result<(Registration, Se2, Option<[f64; 2]>), String> {
         let pc = &self.cfg.place;
         let (Some(pm), Some(pq)) = (
             self.frames.get(m).and_then(|&s| self.pose(s)),
@@ -437,44 +547,68 @@ impl LoopCloser {
         let older = self.submap(m, m.saturating_sub(k), m + k);
         let newer = self.submap(q, q.saturating_sub(k), q);
         let r = register(&older, &newer, estimate, &pc.registration)?;
-        Ok((r, estimate))
+        let axis = aisle_axis(&older, pc.aisle.min_elongation);
+        Ok((r, estimate, axis))
     }
 
-    /// Why a registration is not a loop, if it is not.
-    fn judge(&self, r: &Registration, estimate: &Se2) -> Result<(), String> {
+    /// What a registration fixes, or why it is not a loop.
+    fn judge(
+        &self,
+        r: &Registration,
+        estimate: &Se2,
+        axis: Option<[f64; 2]>,
+    ) -> Result<Fixes, String> {
         let pc = &self.cfg.place;
         if r.score < pc.min_score {
             return Err(format!("score {:.2}", r.score));
         }
+        let mut fixes = Fixes::Pose;
         if r.ambiguity() > pc.max_ambiguity {
-            return Err(format!(
-                "ambiguous: second peak {:.2} of the best at ({:.2}, {:.2}, {:.1}°); best ({:.2}, {:.2}, {:.1}°), estimated ({:.2}, {:.2}, {:.1}°)",
-                r.ambiguity(),
-                r.second_pose.x,
-                r.second_pose.y,
-                r.second_pose.yaw.to_degrees(),
-                r.pose.x,
-                r.pose.y,
-                r.pose.yaw.to_degrees(),
-                estimate.x,
-                estimate.y,
-                estimate.yaw.to_degrees()
-            ));
+            match axis.filter(|_| pc.aisle.enabled).and_then(|a| self.along_aisle(r, a)) {
+                Some(f) => fixes = f,
+                None => {
+                    return Err(format!(
+                        "ambiguous: second peak {:.2} of the best at ({:.2}, {:.2}, {:.1}°); best ({:.2}, {:.2}, {:.1}°), estimated ({:.2}, {:.2}, {:.1}°)",
+                        r.ambiguity(),
+                        r.second_pose.x,
+                        r.second_pose.y,
+                        r.second_pose.yaw.to_degrees(),
+                        r.pose.x,
+                        r.pose.y,
+                        r.pose.yaw.to_degrees(),
+                        estimate.x,
+                        estimate.y,
+                        estimate.yaw.to_degrees()
+                    ))
+                }
+            }
         }
         if r.inliers < pc.min_inliers {
             return Err(format!("{} inliers", r.inliers));
         }
-        let off = estimate.inverse().compose(&r.pose);
-        if off.x.hypot(off.y) > pc.max_translation_disagreement_m
-            || wrap_angle(off.yaw).abs() > pc.max_yaw_disagreement_deg.to_radians()
+        let d = fixes.measured([r.pose.x - estimate.x, r.pose.y - estimate.y]);
+        let dyaw = wrap_angle(r.pose.yaw - estimate.yaw);
+        if d[0].hypot(d[1]) > pc.max_translation_disagreement_m
+            || dyaw.abs() > pc.max_yaw_disagreement_deg.to_radians()
         {
             return Err(format!(
                 "disagrees with the estimate by ({:.2} m, {:.1}°)",
-                off.x.hypot(off.y),
-                off.yaw.to_degrees()
+                d[0].hypot(d[1]),
+                dyaw.to_degrees()
             ));
         }
-        Ok(())
+        Ok(fixes)
+    }
+
+    /// [`Fixes::AcrossAisle`] when the best and the second peak lie along the aisle `axis` at
+    /// one heading.
+    fn along_aisle(&self, r: &Registration, axis: [f64; 2]) -> Option<Fixes> {
+        let ac = &self.cfg.place.aisle;
+        let fixes = Fixes::AcrossAisle { along: axis };
+        let across = fixes.measured([r.second_pose.x - r.pose.x, r.second_pose.y - r.pose.y]);
+        let dyaw = wrap_angle(r.second_pose.yaw - r.pose.yaw);
+        (across[0].hypot(across[1]) <= ac.max_across_m && dyaw.abs() <= ac.max_yaw_deg.to_radians())
+            .then_some(fixes)
     }
 
     fn verify_place(&mut self, c: &LoopCandidate) -> Result<Option<LoopClosure>, OptimiserError> {
@@ -497,13 +631,14 @@ impl LoopCloser {
             ));
             Ok(None)
         };
-        let (r, estimate) = match self.register_pair(m, q) {
+        let (r, estimate, axis) = match self.register_pair(m, q) {
             Ok(x) => x,
             Err(why) => return reject(self, why),
         };
-        if let Err(why) = self.judge(&r, &estimate) {
-            return reject(self, why);
-        }
+        let fixes = match self.judge(&r, &estimate, axis) {
+            Ok(f) => f,
+            Err(why) => return reject(self, why),
+        };
         // The correction of the estimate the match implies, confirmed along the run.
         let correction = estimate.inverse().compose(&r.pose);
         for n in 1..=2 {
@@ -513,47 +648,94 @@ impl LoopCloser {
             } else {
                 (m.saturating_sub(back), q.saturating_sub(back))
             };
-            let (r2, e2) = match self.register_pair(m2, q2) {
+            let (r2, e2, axis2) = match self.register_pair(m2, q2) {
                 Ok(x) => x,
                 Err(why) => return reject(self, format!("pair {m2} -> {q2}: {why}")),
             };
-            if let Err(why) = self.judge(&r2, &e2) {
-                return reject(self, format!("pair {m2} -> {q2}: {why}"));
-            }
-            let c2 = e2.inverse().compose(&r2.pose);
-            let d = correction.inverse().compose(&c2);
-            if d.x.hypot(d.y) > pc.consistency_m
-                || wrap_angle(d.yaw).abs() > pc.consistency_deg.to_radians()
-            {
+            let fixes2 = match self.judge(&r2, &e2, axis2) {
+                Ok(f) => f,
+                Err(why) => return reject(self, format!("pair {m2} -> {q2}: {why}")),
+            };
+            let (dm, dyaw) = match (fixes, fixes2) {
+                (Fixes::Pose, Fixes::Pose) => {
+                    let d = correction
+                        .inverse()
+                        .compose(&e2.inverse().compose(&r2.pose));
+                    (d.x.hypot(d.y), wrap_angle(d.yaw))
+                }
+                // Along an aisle only the cross-aisle corrections and the headings compare.
+                (open @ Fixes::AcrossAisle { .. }, _) | (_, open) => {
+                    let c1 = open.measured([r.pose.x - estimate.x, r.pose.y - estimate.y]);
+                    let c2 = open.measured([r2.pose.x - e2.x, r2.pose.y - e2.y]);
+                    let dyaw = (r.pose.yaw - estimate.yaw) - (r2.pose.yaw - e2.yaw);
+                    ((c1[0] - c2[0]).hypot(c1[1] - c2[1]), wrap_angle(dyaw))
+                }
+            };
+            if dm > pc.consistency_m || dyaw.abs() > pc.consistency_deg.to_radians() {
                 return reject(
                     self,
                     format!(
-                        "pair {m2} -> {q2} corrects the estimate differently by ({:.2} m, {:.1}°)",
-                        d.x.hypot(d.y),
-                        d.yaw.to_degrees()
+                        "pair {m2} -> {q2} corrects the estimate differently by ({dm:.2} m, {:.1}°)",
+                        dyaw.to_degrees()
                     ),
                 );
             }
         }
         let (s2, sy2) = (pc.sigma_m.powi(2), pc.sigma_deg.to_radians().powi(2));
+        let (pose, covariance, what) = match fixes {
+            Fixes::Pose => (
+                r.pose,
+                [s2, 0.0, 0.0, 0.0, s2, 0.0, 0.0, 0.0, sy2],
+                "registered",
+            ),
+            Fixes::AcrossAisle { along } => {
+                // The estimate's position along the aisle, the match's across it.
+                let d = fixes.measured([r.pose.x - estimate.x, r.pose.y - estimate.y]);
+                let pose = Se2::new(estimate.x + d[0], estimate.y + d[1], r.pose.yaw);
+                // The edge's translation error is in the newer frame: the aisle seen from it.
+                let (sn, cs) = (-pose.yaw).sin_cos();
+                let a = [cs * along[0] - sn * along[1], sn * along[0] + cs * along[1]];
+                let extra = pc.aisle.sigma_along_m.powi(2) - s2;
+                let (xx, xy, yy) = (
+                    extra * a[0] * a[0],
+                    extra * a[0] * a[1],
+                    extra * a[1] * a[1],
+                );
+                (
+                    pose,
+                    [
+                        s2 + xx,
+                        xy,
+                        0.0,
+                        xy,
+                        s2 + yy,
+                        0.0,
+                        0.0,
+                        0.0,
+                        pc.aisle.sigma_deg.to_radians().powi(2),
+                    ],
+                    "registered across the aisle",
+                )
+            }
+        };
         let lc = LoopClosure {
             from_seq: m as u64,
             to_seq: q as u64,
             from_stamp_ns: c.matched_stamp_ns,
             to_stamp_ns: c.query_stamp_ns,
-            dx_m: r.pose.x,
-            dy_m: r.pose.y,
-            dyaw_rad: r.pose.yaw,
-            covariance: [s2, 0.0, 0.0, 0.0, s2, 0.0, 0.0, 0.0, sy2],
+            dx_m: pose.x,
+            dy_m: pose.y,
+            dyaw_rad: pose.yaw,
+            covariance,
             score: r.score,
         };
         self.add_and_close(&lc)?;
         self.notes.push(format!(
-            "loop {m} -> {q} (place, {kind}, run {}) registered: ({:.2}, {:.2}, {:.1}°), score {:.2}, ambiguity {:.2}, {} inliers, correction ({:.2} m, {:.1}°)",
+            "loop {m} -> {q} (place, {kind}, run {}) {what}: ({:.2}, {:.2}, {:.1}°), score {:.2}, ambiguity {:.2}, {} inliers, correction ({:.2} m, {:.1}°)",
             c.run_length,
-            r.pose.x,
-            r.pose.y,
-            r.pose.yaw.to_degrees(),
+            pose.x,
+            pose.y,
+            pose.yaw.to_degrees(),
             r.score,
             r.ambiguity(),
             r.inliers,
@@ -561,5 +743,41 @@ impl LoopCloser {
             correction.yaw.to_degrees()
         ));
         Ok(Some(lc))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_aisle_s_axis_is_its_long_direction_and_a_square_has_none() {
+        // Two racks 3 m apart along a line at 30°, 20 m long.
+        let (s, c) = 30f64.to_radians().sin_cos();
+        let racks: Vec<[f64; 2]> = (0..200)
+            .map(|i| {
+                let (along, across) = (i as f64 * 0.1 - 10.0, if i % 2 == 0 { 1.5 } else { -1.5 });
+                [c * along - s * across, s * along + c * across]
+            })
+            .collect();
+        let a = aisle_axis(&racks, 1.5).unwrap();
+        assert!((a[0] * c + a[1] * s).abs() > 0.999, "{a:?}");
+        let square: Vec<[f64; 2]> = (0..100)
+            .map(|i| [(i % 10) as f64, (i / 10) as f64])
+            .collect();
+        assert_eq!(aisle_axis(&square, 1.5), None);
+        assert_eq!(aisle_axis(&racks[..2], 1.5), None);
+    }
+
+    #[test]
+    fn across_an_aisle_only_the_cross_aisle_part_of_a_translation_is_measured() {
+        let f = Fixes::AcrossAisle { along: [0.6, 0.8] };
+        let d = f.measured([1.0, 2.0]);
+        // Perpendicular to the aisle, and what is left of (1, 2) after its 2.2 m along it.
+        assert!((d[0] * 0.6 + d[1] * 0.8).abs() < 1e-12);
+        assert!(
+            (d[0] - (1.0 - 2.2 * 0.6)).abs() < 1e-12 && (d[1] - (2.0 - 2.2 * 0.8)).abs() < 1e-12
+        );
+        assert_eq!(Fixes::Pose.measured([1.0, 2.0]), [1.0, 2.0]);
     }
 }

@@ -132,6 +132,9 @@ pub struct OfflineResult {
     /// What the loop closer said about each candidate, in order.
     #[serde(skip)]
     pub notes: Vec<String>,
+    /// The stamps of the graph's vertices, in the loop detectors' frame order.
+    #[serde(skip)]
+    pub stamps: Vec<u64>,
 }
 
 /// Replay `records` through a fresh [`LoopCloser`], the way the optimiser process does (each
@@ -203,6 +206,7 @@ pub fn replay(records: &[Record], cfg: &ClosureConfig) -> Result<OfflineResult, 
         loops,
         g2o: g.to_g2o(),
         notes,
+        stamps: stamps.to_vec(),
     })
 }
 
@@ -249,9 +253,11 @@ pub struct LoopScore {
     pub found_same: usize,
     pub found_reverse: usize,
     pub recall: f64,
-    /// The worst edge error against ground truth, m and deg.
+    /// The worst and the mean edge error against ground truth, m and deg.
     pub worst_error_m: f64,
     pub worst_error_deg: f64,
+    pub mean_error_m: f64,
+    pub mean_error_deg: f64,
 }
 
 /// Score loop edges (`from`/`to` stamps and measured pose) against ground truth per vertex.
@@ -264,6 +270,7 @@ pub fn score_loops(
     let index: BTreeMap<u64, usize> = stamps.iter().enumerate().map(|(i, s)| (*s, i)).collect();
     let mut s = LoopScore::default();
     let mut true_queries = Vec::new();
+    let mut scored = 0usize;
     for l in loops {
         s.edges += 1;
         let c = &l.closure;
@@ -278,10 +285,17 @@ pub fn score_loops(
         let (em, ed) = (err.x.hypot(err.y), wrap_angle(err.yaw).abs().to_degrees());
         s.worst_error_m = s.worst_error_m.max(em);
         s.worst_error_deg = s.worst_error_deg.max(ed);
+        s.mean_error_m += em;
+        s.mean_error_deg += ed;
+        scored += 1;
         if em <= cfg.max_error_m && ed <= cfg.max_error_deg {
             s.true_edges += 1;
             true_queries.push(b);
         }
+    }
+    if scored > 0 {
+        s.mean_error_m /= scored as f64;
+        s.mean_error_deg /= scored as f64;
     }
     s.precision = if s.edges == 0 {
         1.0

@@ -6,7 +6,9 @@
 //! descriptors) and the ground truth of the first 480 frames of warehouse flight 2, seed 1,
 //! written by `cargo run --release --example loop_closure_offline -- RUN_DIR --export FILE`
 //! (keypoints rounded to 1 cm). The flight flies aisle 0 towards +x in frames 0–135 and back
-//! towards −x from frame ~440.
+//! towards −x from frame ~440. `tests/data/warehouse2_seed3_575.seq`: the same for the first
+//! 575 frames of flight 2, seed 3, where the aisle 0 flown back (frames ~530–570) matches
+//! only along the aisle.
 
 use egoradar_optimiser::offline::{parse_sequence, replay, Record};
 use egoradar_optimiser::{parse_g2o_graph, ClosureConfig, LoopKind};
@@ -85,4 +87,58 @@ fn a_malformed_sequence_is_an_error() {
     assert!(parse_sequence("X 1 2").is_err());
     assert!(parse_sequence("G 1 a b c").is_err());
     assert!(parse_sequence("\n\n").unwrap().is_empty());
+}
+
+#[test]
+fn a_match_ambiguous_along_the_aisle_still_fixes_the_heading_and_the_offset_across_it() {
+    let records = parse_sequence(include_str!("data/warehouse2_seed3_575.seq")).unwrap();
+    let gt: HashMap<u64, Se2> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::GroundTruth(t, p) => Some((*t, *p)),
+            _ => None,
+        })
+        .collect();
+    let cfg = ClosureConfig::default();
+    let r = replay(&records, &cfg).unwrap();
+    // Edges across the aisle carry a covariance long along it (the other edges are round).
+    let mut aisle_edges = 0;
+    for l in &r.loops {
+        let c = &l.closure;
+        let cov = c.covariance;
+        let (a, b, d) = (cov[0], cov[1], cov[4]);
+        let root = (0.25 * (a - d).powi(2) + b * b).sqrt();
+        let (big, small) = (0.5 * (a + d) + root, 0.5 * (a + d) - root);
+        if big < 4.0 * small {
+            continue;
+        }
+        aisle_edges += 1;
+        assert!(
+            (big.sqrt() - cfg.place.aisle.sigma_along_m).abs() < 0.01,
+            "{cov:?}"
+        );
+        // The error across the aisle (along the small axis, in the newer frame) and in
+        // heading is that of a good match.
+        let truth = gt[&c.from_stamp_ns].inverse().compose(&gt[&c.to_stamp_ns]);
+        let err = truth
+            .inverse()
+            .compose(&Se2::new(c.dx_m, c.dy_m, c.dyaw_rad));
+        let angle = 0.5 * (2.0 * b).atan2(a - d) + std::f64::consts::FRAC_PI_2;
+        let across = err.x * angle.cos() + err.y * angle.sin();
+        assert!(across.abs() < 0.3, "across the aisle {across} m: {c:?}");
+        assert!(wrap_angle(err.yaw).abs() < 2f64.to_radians(), "{c:?}");
+    }
+    assert!(aisle_edges >= 1, "{:?}", r.counts);
+    assert!(r.ate_yaw_deg <= r.ate_yaw_odometry_deg);
+
+    // Refused as ambiguous without it.
+    let mut strict = cfg.clone();
+    strict.place.aisle.enabled = false;
+    let s = replay(&records, &strict).unwrap();
+    assert!(
+        s.score.edges < r.score.edges,
+        "{:?} vs {:?}",
+        s.score,
+        r.score
+    );
 }
