@@ -1,7 +1,7 @@
 //! What the scoring kernels read and write: the previous scan's ROI samples, one candidate
 //! yaw's rotation terms, a candidate's correlation sums, and the current scan as the hot loop
-//! sees it. The search builds them; `kernel.rs` (portable, AVX2, AVX-512) and the reference
-//! scorer use them.
+//! sees it. The search builds them; `kernel.rs` (portable), `kernel/simd.rs` (AVX2, AVX-512)
+//! and the reference scorer use them.
 
 use super::scan::{AzimuthGrid, Scan};
 
