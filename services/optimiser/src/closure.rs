@@ -220,6 +220,12 @@ impl PlaceConfig {
                 return Err(format!("place.aisle.{name} must be positive, got {v}"));
             }
         }
+        if a.min_elongation < 1.0 {
+            return Err(format!(
+                "place.aisle.min_elongation must be at least 1 (a ratio of spreads), got {}",
+                a.min_elongation
+            ));
+        }
         Ok(())
     }
 }
@@ -767,6 +773,24 @@ mod tests {
             .collect();
         assert_eq!(aisle_axis(&square, 1.5), None);
         assert_eq!(aisle_axis(&racks[..2], 1.5), None);
+    }
+
+    #[test]
+    fn aisle_settings_that_make_no_sense_are_refused_by_name() {
+        assert!(PlaceConfig::default().validate().is_ok());
+        for (set, name) in [
+            (
+                (|a: &mut AisleConfig| a.min_elongation = 0.5) as fn(&mut AisleConfig),
+                "min_elongation",
+            ),
+            (|a| a.sigma_along_m = -1.0, "sigma_along_m"),
+            (|a| a.max_yaw_deg = f64::NAN, "max_yaw_deg"),
+        ] {
+            let mut p = PlaceConfig::default();
+            set(&mut p.aisle);
+            let e = p.validate().unwrap_err();
+            assert!(e.contains(name), "{e}");
+        }
     }
 
     #[test]
