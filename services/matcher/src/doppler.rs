@@ -12,6 +12,7 @@
 //! most of that coupled error from the yaw too, and with a measured turn it is a whole step
 //! by itself when registration has nothing to match.
 
+use egoradar_tracker::doppler::{fit_ego_velocity, EgoVelocityFit, RadialObservation};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::msg::Detection;
 use egoradar_types::Se2;
@@ -24,8 +25,11 @@ pub struct DopplerConfig {
     pub enabled: bool,
     /// Fewest points with a finite Doppler for a velocity.
     pub min_keypoints: usize,
-    /// Huber threshold, in robust (MAD) sigmas of the Doppler residuals.
+    /// Huber threshold, in robust (MAD) sigmas of the Doppler residuals ...
     pub huber_k: f64,
+    /// ... and beyond this many a point is left out (a mover, a multipath ghost); none: no
+    /// point is, Huber alone bounds their pull.
+    pub gate_sigmas: Option<f64>,
     /// Floor on the per-point radial-velocity sigma, m/s (Doppler bin quantisation and
     /// the sub-bin interpolation's bias).
     pub min_radial_sigma_mps: f64,
@@ -40,6 +44,7 @@ impl Default for DopplerConfig {
             enabled: true,
             min_keypoints: 8,
             huber_k: 1.5,
+            gate_sigmas: None,
             min_radial_sigma_mps: 0.02,
             max_mahalanobis: 5.0,
         }
@@ -50,46 +55,38 @@ impl Default for DopplerConfig {
 pub type RadarVelocity = (Vector2<f64>, Matrix2<f64>);
 
 /// The radar's velocity in its own frame from the points' radial velocities, and its
-/// covariance; `None` with too few points or a degenerate azimuth spread.
+/// covariance; `None` with too few points or a degenerate azimuth spread. The tracker's
+/// estimator ([`fit_ego_velocity`]), with every point's sigma the floor scaled by the
+/// residuals' robust spread: keypoints carry no SNR to weigh them by.
 pub fn doppler_velocity(points: &[Detection], cfg: &DopplerConfig) -> Option<RadarVelocity> {
-    let obs: Vec<([f64; 2], f64)> = points
+    let obs: Vec<RadialObservation> = points
         .iter()
         .filter(|k| k.azimuth_rad.is_finite() && k.radial_velocity_mps.is_finite())
         .map(|k| {
             let th = k.azimuth_rad as f64;
-            ([-th.cos(), -th.sin()], k.radial_velocity_mps as f64)
+            RadialObservation {
+                line_of_sight: [th.cos(), th.sin()],
+                radial_mps: k.radial_velocity_mps as f64,
+                sigma_mps: cfg.min_radial_sigma_mps,
+            }
         })
         .collect();
     if obs.len() < cfg.min_keypoints.max(3) {
         return None;
     }
-    let mut w = vec![1.0f64; obs.len()];
-    let mut v = Vector2::zeros();
-    let mut ata = Matrix2::zeros();
-    let mut sigma = cfg.min_radial_sigma_mps;
-    let mut res = vec![0.0f64; obs.len()];
-    for _ in 0..10 {
-        ata = Matrix2::zeros();
-        let mut atb = Vector2::zeros();
-        for ((a, b), wi) in obs.iter().zip(&w) {
-            let a = Vector2::new(a[0], a[1]);
-            ata += a * a.transpose() * *wi;
-            atb += a * (*b * *wi);
-        }
-        v = ata.try_inverse()? * atb;
-        for (r, (a, b)) in res.iter_mut().zip(&obs) {
-            *r = (b - a[0] * v[0] - a[1] * v[1]).abs();
-        }
-        let mut sorted = res.clone();
-        sorted.sort_by(f64::total_cmp);
-        sigma = (1.4826 * sorted[sorted.len() / 2]).max(cfg.min_radial_sigma_mps);
-        let k = cfg.huber_k * sigma;
-        for (wi, r) in w.iter_mut().zip(&res) {
-            *wi = if *r <= k { 1.0 } else { k / *r };
-        }
-    }
-    let cov = ata.try_inverse()? * (sigma * sigma);
-    (v.iter().all(|x| x.is_finite()) && cov.iter().all(|x| x.is_finite())).then_some((v, cov))
+    let fit = EgoVelocityFit {
+        gate_sigmas: cfg.gate_sigmas.unwrap_or(f64::INFINITY),
+        huber_k: cfg.huber_k,
+        unambiguous_velocity_mps: 0.0,
+        scale_from_residuals: true,
+        passes: 10,
+    };
+    let v = fit_ego_velocity(&obs, &fit)?;
+    let c = v.covariance;
+    Some((
+        Vector2::new(v.vx_mps, v.vy_mps),
+        Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]),
+    ))
 }
 
 /// `base_link` velocity of a radar velocity (radar frame) under yaw rate `omega`:
@@ -187,10 +184,20 @@ mod tests {
         let mut pts = scene([1.1, -0.3]);
         pts[7].radial_velocity_mps += 3.0; // a walker
         let (v, cov) = doppler_velocity(&pts, &DopplerConfig::default()).unwrap();
-        // Huber keeps a sliver of the walker's pull (least squares would be 0.2 m/s off).
+        // Huber keeps a sliver of the walker's pull (least squares would be 0.2 m/s off) ...
         assert!(
             (v[0] - 1.1).abs() < 5e-3 && (v[1] + 0.3).abs() < 5e-3,
             "{v}"
+        );
+        // ... which a gate removes.
+        let gated = DopplerConfig {
+            gate_sigmas: Some(5.0),
+            ..DopplerConfig::default()
+        };
+        let (g, _) = doppler_velocity(&pts, &gated).unwrap();
+        assert!(
+            (g[0] - 1.1).abs() < 1e-6 && (g[1] + 0.3).abs() < 1e-6,
+            "{g}"
         );
         assert!(cov[(0, 0)] > 0.0 && cov[(1, 1)] > 0.0);
         assert!(doppler_velocity(&pts[..5], &DopplerConfig::default()).is_none());

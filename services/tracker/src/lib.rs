@@ -27,7 +27,9 @@ pub mod tracker;
 pub mod turn;
 
 pub use config::{Association, DopplerConfig, TrackerConfig, TrackerConfigError};
-pub use doppler::{estimate_sensor_velocity, DopplerVelocity};
+pub use doppler::{
+    estimate_sensor_velocity, fit_ego_velocity, DopplerVelocity, EgoVelocityFit, RadialObservation,
+};
 pub use noise::{detection_noise, DetectionNoise};
 pub use tracker::{
     doppler_residual, in_field_of_view, measurement_covariance, EgoMotion, EstimatedTurn,
