@@ -51,6 +51,23 @@ impl Default for DopplerConfig {
     }
 }
 
+impl DopplerConfig {
+    /// The offending field and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (field, v) in [
+            ("doppler.huber_k", self.huber_k),
+            ("doppler.min_radial_sigma_mps", self.min_radial_sigma_mps),
+            ("doppler.max_mahalanobis", self.max_mahalanobis),
+            ("doppler.gate_sigmas", self.gate_sigmas.unwrap_or(1.0)),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((field, format!("must be positive and finite, got {v}")));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The radar's velocity in its own frame (m/s) and its covariance.
 pub type RadarVelocity = (Vector2<f64>, Matrix2<f64>);
 

@@ -195,6 +195,7 @@ impl FusedOdometry {
         }
         cfg.odometry
             .validate()
+            .and_then(|_| cfg.doppler.validate())
             .map_err(|(f, r)| FusedError::Config(f, r))?;
         let icp = IcpOdometry::new(cfg.icp.clone())?;
         let grid = cfg

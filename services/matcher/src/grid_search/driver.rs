@@ -86,6 +86,8 @@ pub enum GridError {
     Odometry(&'static str, String),
     #[error("keyframe configuration field `{0}`: {1}")]
     Keyframe(&'static str, String),
+    #[error("configuration field `{0}`: {1}")]
+    Doppler(&'static str, String),
     #[error(transparent)]
     Scan(#[from] ScanError),
     #[error("frame time went backwards: {now_ns} ns after {last_ns} ns")]
@@ -136,6 +138,9 @@ impl GridOdometry {
         cfg.keyframe
             .validate()
             .map_err(|(f, r)| GridError::Keyframe(f, r))?;
+        cfg.doppler
+            .validate()
+            .map_err(|(f, r)| GridError::Doppler(f, r))?;
         if !(mount.x.is_finite() && mount.y.is_finite() && mount.yaw.is_finite()) {
             return Err(ScanError::Geometry {
                 field: "mount",
