@@ -16,7 +16,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use egoradar_optimiser::offline::{format_sequence, kind_name, replay, Record};
+use egoradar_optimiser::offline::{format_sequence, ground_truth, kind_name, replay, Record};
 use egoradar_optimiser::ClosureConfig;
 use egoradar_recorder::{read_recording_with, RecordedMessage, TypedReader};
 use egoradar_types::topics::{
@@ -127,13 +127,7 @@ fn main() -> Result<()> {
     }
     let r = replay(&records, &cfg)?;
     if !quiet {
-        let truth: std::collections::HashMap<u64, Se2> = records
-            .iter()
-            .filter_map(|r| match r {
-                Record::GroundTruth(t, p) => Some((*t, *p)),
-                _ => None,
-            })
-            .collect();
+        let truth = ground_truth(&records);
         for n in &r.notes {
             println!("{n}");
         }

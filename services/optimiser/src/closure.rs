@@ -24,7 +24,7 @@ use egoradar_types::Se2;
 use serde::{Deserialize, Serialize};
 
 use crate::loops::{LoopCandidate, LoopDetector, LoopDetectorConfig};
-use crate::register::{register, Registration, RegistrationConfig};
+use crate::register::{all_positive, register, Registration, RegistrationConfig};
 use crate::verify::{verify, Verification, Verified};
 use crate::{Optimiser, OptimiserConfig, OptimiserError};
 
@@ -197,29 +197,27 @@ impl PlaceConfig {
         if self.submap_frames == 0 || !(self.radius_m.is_finite() && self.radius_m > 0.0) {
             return Err("place: submap_frames and radius_m must be positive".into());
         }
-        for (name, v) in [
-            ("sigma_m", self.sigma_m),
-            ("sigma_deg", self.sigma_deg),
-            ("consistency_m", self.consistency_m),
-            ("consistency_deg", self.consistency_deg),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("place.{name} must be positive, got {v}"));
-            }
-        }
+        all_positive(
+            "place",
+            &[
+                ("sigma_m", self.sigma_m),
+                ("sigma_deg", self.sigma_deg),
+                ("consistency_m", self.consistency_m),
+                ("consistency_deg", self.consistency_deg),
+            ],
+        )?;
         LoopDetector::new(self.detector).map_err(|e| e.to_string())?;
         let a = &self.aisle;
-        for (name, v) in [
-            ("min_elongation", a.min_elongation),
-            ("max_across_m", a.max_across_m),
-            ("max_yaw_deg", a.max_yaw_deg),
-            ("sigma_along_m", a.sigma_along_m),
-            ("sigma_deg", a.sigma_deg),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("place.aisle.{name} must be positive, got {v}"));
-            }
-        }
+        all_positive(
+            "place.aisle",
+            &[
+                ("min_elongation", a.min_elongation),
+                ("max_across_m", a.max_across_m),
+                ("max_yaw_deg", a.max_yaw_deg),
+                ("sigma_along_m", a.sigma_along_m),
+                ("sigma_deg", a.sigma_deg),
+            ],
+        )?;
         if a.min_elongation < 1.0 {
             return Err(format!(
                 "place.aisle.min_elongation must be at least 1 (a ratio of spreads), got {}",

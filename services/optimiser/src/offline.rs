@@ -137,11 +137,22 @@ pub struct OfflineResult {
     pub stamps: Vec<u64>,
 }
 
+/// The ground-truth pose of each stamp in `records`.
+pub fn ground_truth(records: &[Record]) -> BTreeMap<u64, Se2> {
+    records
+        .iter()
+        .filter_map(|r| match r {
+            Record::GroundTruth(t, p) => Some((*t, *p)),
+            _ => None,
+        })
+        .collect()
+}
+
 /// Replay `records` through a fresh [`LoopCloser`], the way the optimiser process does (each
 /// batch of one frame's inputs, then loop closing), and score the result.
 pub fn replay(records: &[Record], cfg: &ClosureConfig) -> Result<OfflineResult, OptimiserError> {
     let mut lc = LoopCloser::new(cfg.clone())?;
-    let mut gt = BTreeMap::new();
+    let gt = ground_truth(records);
     let mut loops = Vec::new();
     let mut notes = Vec::new();
     for r in records {
@@ -157,9 +168,7 @@ pub fn replay(records: &[Record], cfg: &ClosureConfig) -> Result<OfflineResult, 
                 loops.extend(lc.close(true)?);
                 notes.append(&mut lc.notes);
             }
-            Record::GroundTruth(t, p) => {
-                gt.insert(*t, *p);
-            }
+            Record::GroundTruth(..) => {}
         }
     }
     // What the last calls left waiting.

@@ -54,18 +54,16 @@ impl Default for RegistrationConfig {
 impl RegistrationConfig {
     /// The offending field and why.
     pub fn validate(&self) -> Result<(), String> {
-        let pos = [
-            ("cell_m", self.cell_m),
-            ("sigma_m", self.sigma_m),
-            ("coarse_step_m", self.coarse_step_m),
-            ("coarse_step_deg", self.coarse_step_deg),
-            ("inlier_distance_m", self.inlier_distance_m),
-        ];
-        for (name, v) in pos {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("registration.{name} must be positive, got {v}"));
-            }
-        }
+        all_positive(
+            "registration",
+            &[
+                ("cell_m", self.cell_m),
+                ("sigma_m", self.sigma_m),
+                ("coarse_step_m", self.coarse_step_m),
+                ("coarse_step_deg", self.coarse_step_deg),
+                ("inlier_distance_m", self.inlier_distance_m),
+            ],
+        )?;
         let non_neg = [
             ("max_translation_m", self.max_translation_m),
             ("max_rotation_deg", self.max_rotation_deg),
@@ -83,6 +81,14 @@ impl RegistrationConfig {
             return Err("registration.max_points must be at least 3".into());
         }
         Ok(())
+    }
+}
+
+/// `Err` naming the first of `fields` (in settings `section`) that is not positive and finite.
+pub(crate) fn all_positive(section: &str, fields: &[(&str, f64)]) -> Result<(), String> {
+    match fields.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+        Some((name, v)) => Err(format!("{section}.{name} must be positive, got {v}")),
+        None => Ok(()),
     }
 }
 

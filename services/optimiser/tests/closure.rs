@@ -10,11 +10,10 @@
 //! 575 frames of flight 2, seed 3, where the aisle 0 flown back (frames ~530–570) matches
 //! only along the aisle.
 
-use egoradar_optimiser::offline::{parse_sequence, replay, Record};
+use egoradar_optimiser::offline::{ground_truth, parse_sequence, replay, Record};
 use egoradar_optimiser::{parse_g2o_graph, ClosureConfig, LoopKind};
 use egoradar_types::frames::wrap_angle;
 use egoradar_types::Se2;
-use std::collections::HashMap;
 
 fn sequence() -> Vec<Record> {
     let text = include_str!("data/warehouse2_seed1_480.seq");
@@ -42,13 +41,7 @@ fn a_reverse_revisit_closes_with_every_edge_true() {
 
     // The same check on the g2o file the optimiser writes: each non-consecutive edge against
     // the ground truth of its two vertices (ids are frame indices, stamps 200 ms apart).
-    let gt: HashMap<u64, Se2> = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::GroundTruth(t, p) => Some((*t, *p)),
-            _ => None,
-        })
-        .collect();
+    let gt = ground_truth(&records);
     let g = parse_g2o_graph(&r.g2o).unwrap();
     let mut loops = 0;
     for e in &g.graph.edges {
@@ -92,13 +85,7 @@ fn a_malformed_sequence_is_an_error() {
 #[test]
 fn a_match_ambiguous_along_the_aisle_still_fixes_the_heading_and_the_offset_across_it() {
     let records = parse_sequence(include_str!("data/warehouse2_seed3_575.seq")).unwrap();
-    let gt: HashMap<u64, Se2> = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::GroundTruth(t, p) => Some((*t, *p)),
-            _ => None,
-        })
-        .collect();
+    let gt = ground_truth(&records);
     let cfg = ClosureConfig::default();
     let r = replay(&records, &cfg).unwrap();
     // Edges across the aisle carry a covariance long along it (the other edges are round).
