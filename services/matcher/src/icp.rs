@@ -371,87 +371,80 @@ impl PointCovariances<'_> {
     }
 }
 
-/// ICP of `prev` (x_k) onto `curr` (x_{k+1}) from the initial guess `initial` (e.g. the
+/// What ICP aligns: `prev` (x_k) onto `curr` (x_{k+1}). Correspondences are nearest
+/// neighbours unless `pairs` gives them, (index in `prev`, index in `curr`), e.g. the same
+/// track id in both frames: then there is no search, but the same gating, trimming,
+/// weighting and checks. The cost is Euclidean unless `covariances` gives the points'
+/// (Mahalanobis, see [`PointCovariances`]; ignored when their lengths do not match the
+/// points or one is not positive definite).
+#[derive(Debug, Clone, Copy)]
+pub struct IcpInput<'a> {
+    pub prev: &'a [Point],
+    pub curr: &'a [Point],
+    pub pairs: Option<&'a [(usize, usize)]>,
+    pub covariances: Option<PointCovariances<'a>>,
+}
+
+impl<'a> IcpInput<'a> {
+    /// Nearest neighbours, Euclidean cost.
+    pub fn new(prev: &'a [Point], curr: &'a [Point]) -> Self {
+        Self {
+            prev,
+            curr,
+            pairs: None,
+            covariances: None,
+        }
+    }
+    pub fn with_pairs(self, pairs: &'a [(usize, usize)]) -> Self {
+        Self {
+            pairs: Some(pairs),
+            ..self
+        }
+    }
+    pub fn with_covariances(self, covariances: Option<PointCovariances<'a>>) -> Self {
+        Self {
+            covariances,
+            ..self
+        }
+    }
+}
+
+/// ICP of `input.prev` onto `input.curr` from the initial guess `initial` (e.g. the
 /// constant-velocity prediction of the point-set motion).
-pub fn icp(prev: &[Point], curr: &[Point], initial: Se2, cfg: &IcpConfig) -> IcpResult {
-    icp_weighted(prev, curr, None, initial, cfg)
-}
-
-/// [`icp`] with the Mahalanobis cost of the points' covariances (see [`PointCovariances`];
-/// ignored when their lengths do not match the points or one is not positive definite).
-pub fn icp_weighted(
-    prev: &[Point],
-    curr: &[Point],
-    covariances: Option<PointCovariances<'_>>,
-    initial: Se2,
-    cfg: &IcpConfig,
-) -> IcpResult {
+pub fn icp(input: &IcpInput<'_>, initial: Se2, cfg: &IcpConfig) -> IcpResult {
+    let IcpInput {
+        prev,
+        curr,
+        pairs,
+        covariances,
+    } = *input;
+    if let Some(pairs) = pairs {
+        if pairs
+            .iter()
+            .any(|&(i, j)| i >= prev.len() || j >= curr.len())
+            || pairs.len() < cfg.min_points
+        {
+            return IcpResult::invalid(IcpStatus::TooFewPoints, initial);
+        }
+    }
     if let Some(bad) = screen(prev, curr, initial, cfg) {
         return bad;
     }
-    let search = match cfg.search {
-        NeighbourSearch::KdTree => Search::Tree(ImmutableKdTree::new_from_slice(prev)),
-        NeighbourSearch::BruteForce => Search::Brute(prev),
+    let covariances = covariances.filter(|v| v.fits(prev, curr));
+    let (pairing, n_candidates) = match pairs {
+        Some(pairs) => (Pairing::Fixed(pairs), pairs.len()),
+        None => (
+            Pairing::Nearest(match cfg.search {
+                NeighbourSearch::KdTree => Search::Tree(ImmutableKdTree::new_from_slice(prev)),
+                NeighbourSearch::BruteForce => Search::Brute(prev),
+            }),
+            curr.len(),
+        ),
     };
-    let covariances = covariances.filter(|v| v.fits(prev, curr));
-    run(
-        prev,
-        curr,
-        initial,
-        cfg,
-        Pairing::Nearest(search),
-        curr.len(),
-        covariances,
-    )
+    run(prev, curr, initial, cfg, pairing, n_candidates, covariances)
 }
 
-/// ICP with known correspondences `pairs` = (index in `prev`, index in `curr`), e.g. the same
-/// track id in both frames: no search, but the same gating, trimming, weighting and checks.
-pub fn icp_with_pairs(
-    prev: &[Point],
-    curr: &[Point],
-    pairs: &[(usize, usize)],
-    initial: Se2,
-    cfg: &IcpConfig,
-) -> IcpResult {
-    icp_with_pairs_weighted(prev, curr, pairs, None, initial, cfg)
-}
-
-/// [`icp_with_pairs`] with the Mahalanobis cost of the points' covariances (see
-/// [`PointCovariances`]).
-pub fn icp_with_pairs_weighted(
-    prev: &[Point],
-    curr: &[Point],
-    pairs: &[(usize, usize)],
-    covariances: Option<PointCovariances<'_>>,
-    initial: Se2,
-    cfg: &IcpConfig,
-) -> IcpResult {
-    if pairs
-        .iter()
-        .any(|&(i, j)| i >= prev.len() || j >= curr.len())
-    {
-        return IcpResult::invalid(IcpStatus::TooFewPoints, initial);
-    }
-    if pairs.len() < cfg.min_points {
-        return IcpResult::invalid(IcpStatus::TooFewPoints, initial);
-    }
-    if let Some(bad) = screen(prev, curr, initial, cfg) {
-        return bad;
-    }
-    let covariances = covariances.filter(|v| v.fits(prev, curr));
-    run(
-        prev,
-        curr,
-        initial,
-        cfg,
-        Pairing::Fixed(pairs),
-        pairs.len(),
-        covariances,
-    )
-}
-
-/// Input checks shared by both entry points.
+/// Input checks of either pairing.
 fn screen(prev: &[Point], curr: &[Point], initial: Se2, cfg: &IcpConfig) -> Option<IcpResult> {
     let finite = |s: &[Point]| s.iter().all(|p| p[0].is_finite() && p[1].is_finite());
     if !finite(prev) || !finite(curr) || !se2_finite(&initial) {

@@ -3,8 +3,7 @@
 //! integrates it. The part of the matcher process that is not IPC.
 
 use crate::icp::{
-    icp_weighted, icp_with_pairs_weighted, kabsch, IcpConfig, IcpConfigError, IcpResult, IcpStatus,
-    Point, PointCovariances,
+    icp, kabsch, IcpConfig, IcpConfigError, IcpInput, IcpResult, IcpStatus, Point, PointCovariances,
 };
 use crate::keyframe::{KeyframeChain, KeyframeConfig, KeyframeMeasurement};
 use crate::odometry::{
@@ -469,22 +468,14 @@ fn match_frames(cfg: &MatcherConfig, from: &Frame, to: &Frame, initial: Se2) -> 
         prev: &from.var,
         curr: &to.var,
     });
+    let input = IcpInput::new(&from.points, &to.points).with_covariances(variances);
     if cfg.correspondence == Correspondence::TrackIds && !from.ids.is_empty() {
         let pairs = shared_ids(from, to);
         if pairs.len() >= cfg.icp.min_points {
-            let result = icp_with_pairs_weighted(
-                &from.points,
-                &to.points,
-                &pairs,
-                variances,
-                initial,
-                &cfg.icp,
-            );
-            return (result, true);
+            return (icp(&input.with_pairs(&pairs), initial, &cfg.icp), true);
         }
     }
-    let result = icp_weighted(&from.points, &to.points, variances, initial, &cfg.icp);
-    (result, false)
+    (icp(&input, initial, &cfg.icp), false)
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! ICP and Kabsch against known answers, robustness to outliers, degenerate input, and the
 //! whole frame-to-frame odometry on a simulated static scene.
 
-use egoradar_matcher::icp::{icp, icp_with_pairs, kabsch, spread_m, svd_rotation};
+use egoradar_matcher::icp::{icp, kabsch, spread_m, svd_rotation, IcpInput};
 use egoradar_matcher::{
     Correspondence, IcpConfig, IcpOdometry, IcpStatus, MatcherConfig, MatcherError, MeasuredTurn,
     NeighbourSearch, Point, RobustKernel, TrackerTurnConfig,
@@ -134,7 +134,7 @@ fn icp_recovers_a_known_motion_with_20_percent_outliers() {
                 max_correspondence_distance_m: 0.6,
                 ..IcpConfig::default()
             };
-            let r = icp(&prev, &curr, Se2::IDENTITY, &cfg);
+            let r = icp(&IcpInput::new(&prev, &curr), Se2::IDENTITY, &cfg);
             assert_eq!(r.status, IcpStatus::Ok, "{robust:?} {search:?}: {r:?}");
             let e = r.transform;
             assert!(
@@ -156,8 +156,7 @@ fn kd_tree_and_brute_force_agree() {
     let (prev, curr) = scene_with_outliers(9, 60, 0.1, &truth);
     let run = |search| {
         icp(
-            &prev,
-            &curr,
+            &IcpInput::new(&prev, &curr),
             Se2::IDENTITY,
             &IcpConfig {
                 search,
@@ -183,14 +182,16 @@ fn known_correspondences_survive_motion_beyond_nearest_neighbour_reach() {
         ..IcpConfig::default()
     };
     let pairs: Vec<(usize, usize)> = (0..prev.len()).map(|i| (i, i)).collect();
-    let r = icp_with_pairs(&prev, &curr, &pairs, Se2::IDENTITY, &cfg);
+    let r = icp(
+        &IcpInput::new(&prev, &curr).with_pairs(&pairs),
+        Se2::IDENTITY,
+        &cfg,
+    );
     assert_eq!(r.status, IcpStatus::Ok);
     assert!((r.transform.x - truth.x).abs() < 0.005 && (r.transform.yaw - truth.yaw).abs() < 0.001);
     // Out-of-range indices are refused, not a panic.
-    let r = icp_with_pairs(
-        &prev,
-        &curr,
-        &[(0, 0), (1, 1), (999, 2)],
+    let r = icp(
+        &IcpInput::new(&prev, &curr).with_pairs(&[(0, 0), (1, 1), (999, 2)]),
         Se2::IDENTITY,
         &cfg,
     );
@@ -207,29 +208,28 @@ fn degenerate_input_is_flagged_with_finite_values() {
             && r.covariance.iter().all(|c| c.is_finite())
     };
     let two = [[1.0, 0.0], [2.0, 1.0]];
-    let r = icp(&two, &two, Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&two, &two), Se2::IDENTITY, &cfg);
     assert_eq!(r.status, IcpStatus::TooFewPoints);
     assert!(ok(&r));
-    let r = icp(&[], &[], Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&[], &[]), Se2::IDENTITY, &cfg);
     assert_eq!(r.status, IcpStatus::TooFewPoints);
     let line: Vec<Point> = (0..20).map(|i| [i as f64 * 0.5, 1.0]).collect();
     let shifted: Vec<Point> = line.iter().map(|p| [p[0] - 0.1, p[1]]).collect();
-    let r = icp(&line, &shifted, Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&line, &shifted), Se2::IDENTITY, &cfg);
     assert_eq!(r.status, IcpStatus::Collinear);
     assert!(ok(&r));
     assert!(spread_m(line.iter()) < 1e-9);
     let mut nan = line.clone();
     nan[3] = [f64::NAN, 0.0];
     nan[4] = [5.0, 5.0];
-    let r = icp(&nan, &shifted, Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&nan, &shifted), Se2::IDENTITY, &cfg);
     assert_eq!(r.status, IcpStatus::NonFinite);
     assert!(ok(&r));
     // Too few iterations to converge.
     let truth = Se2::new(0.2, 0.0, 0.02);
     let (prev, curr) = scene_with_outliers(7, 30, 0.0, &truth);
     let r = icp(
-        &prev,
-        &curr,
+        &IcpInput::new(&prev, &curr),
         Se2::IDENTITY,
         &IcpConfig {
             max_iterations: 1,
@@ -240,12 +240,12 @@ fn degenerate_input_is_flagged_with_finite_values() {
     assert!(ok(&r));
     // Nothing within reach.
     let far: Vec<Point> = prev.iter().map(|p| [p[0] + 50.0, p[1]]).collect();
-    let r = icp(&prev, &far, Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&prev, &far), Se2::IDENTITY, &cfg);
     assert_eq!(r.status, IcpStatus::TooFewInliers);
     // Many duplicate points must not upset the k-d tree.
     let mut dup = vec![[3.0, 1.0]; 80];
     dup.extend(random_points(&mut ChaCha8Rng::seed_from_u64(8), 20));
-    let r = icp(&dup, &dup, Se2::IDENTITY, &cfg);
+    let r = icp(&IcpInput::new(&dup, &dup), Se2::IDENTITY, &cfg);
     assert!(ok(&r));
 }
 

@@ -2,7 +2,7 @@
 //! matches their keypoints (ICP, from the relative pose the estimate gives) and accepts the
 //! loop edge only when the match is good, precise and agrees with the estimate.
 
-use egoradar_matcher::icp::{icp, IcpConfig};
+use egoradar_matcher::icp::{icp, IcpConfig, IcpInput};
 use egoradar_matcher::odometry::platform_step_from_point_transform;
 use egoradar_types::Se2;
 use serde::Deserialize;
@@ -140,7 +140,7 @@ pub fn verify(
     } else {
         Se2::IDENTITY
     };
-    let r = icp(older, newer, initial, &v.icp);
+    let r = icp(&IcpInput::new(older, newer), initial, &v.icp);
     if !r.is_valid() {
         return Err(format!("{:?}", r.status));
     }
