@@ -4,23 +4,21 @@
 //! tuning a matcher without re-simulating the radar (a warehouse flight re-runs in seconds).
 //!
 //! ```text
-//! cargo run --release --example odometry_turns -- RUN_DIR grid|icp [key=value ...]
+//! cargo run --release --example odometry_turns -- RUN_DIR grid|icp|fused [key=value ...]
 //! cargo run --release --example odometry_turns -- /tmp/f2 grid keyframe.max_rotation_deg=6.0
 //! cargo run --release --example odometry_turns -- /tmp/fi icp keyframe.enabled=false
 //! ```
 //! `RUN_DIR` holds `recording.mcap` and `groundtruth.tum`. `grid` re-runs the grid search on
 //! the recorded `range_azimuth` maps and `keypoints` (and needs the `config`), `icp` the ICP
-//! odometry on the recorded `tracks`; each `key=value` is a TOML line of that matcher's
-//! `[process.matcher]` settings.
+//! odometry on the recorded `tracks`, `fused` the default on all of them and the
+//! `detections`, each by the one driver the matcher process runs; each `key=value` is a TOML
+//! line of that method's `[process.matcher]` settings.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use egoradar_matcher::{
-    FusedConfig, FusedFrame, FusedOdometry, GridOdometry, GridOdometryConfig, IcpOdometry,
-    MatcherConfig, MeasuredTurn,
-};
+use egoradar_matcher::{MeasuredTurn, Method, RadarFrame};
 use egoradar_recorder::{read_recording_with, RecordedMessage, TypedReader};
 use egoradar_tracker::{EstimatedTurn, Tracker, TrackerConfig};
 use egoradar_types::frames::{parse_tum, wrap_angle};
@@ -129,105 +127,69 @@ fn estimate(stamp_ns: u64, p: Se2, note: String) -> Estimate {
     }
 }
 
-/// The grid search over the recorded maps: poses, invalid steps, keyframes.
-fn run_grid(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
-    let cfg: GridOdometryConfig = toml::from_str(settings).context("grid settings")?;
-    let radar = rec
-        .radar
-        .as_deref()
-        .context("the recording has no radar configuration")?;
-    let m = RadarConfig::from_toml(radar)?.mount;
-    let mut odo = GridOdometry::new(cfg, Se2::new(m.x_m, m.y_m, m.yaw_rad))?;
-    let (mut est, mut invalid) = (Vec::new(), 0);
-    for (&stamp, (h, power)) in &rec.maps {
-        let Some(kps) = rec.keypoints.get(&stamp) else {
-            continue;
-        };
-        match odo.process(h, power, kps) {
-            Ok(Some(out)) => {
-                invalid += (out.odometry.flags != 0) as u32;
-                let g = &out.grid;
-                let note = format!(
-                    "{:?}, score {:.3}, {} keypoints",
-                    g.status, g.score, g.keypoints_used
-                );
-                est.push(estimate(stamp, out.odometry.pose, note));
-            }
-            Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
-            Err(e) => eprintln!("frame at {stamp} ns: {e}"),
+/// The method's driver (as the matcher process builds it) over the recorded frames: poses,
+/// invalid steps, the driver's counters.
+fn run(rec: &Recorded, method: &str, settings: &str) -> Result<(Vec<Estimate>, u32, String)> {
+    let method = match method {
+        "fused" => Method::Fused(toml::from_str(settings).context("fused settings")?),
+        "icp" => Method::Icp(toml::from_str(settings).context("ICP settings")?),
+        "grid" => Method::Grid(toml::from_str(settings).context("grid settings")?),
+        other => bail!("method `{other}`: expected grid, icp or fused"),
+    };
+    let mount = match (&rec.radar, method.needs_mount()) {
+        (Some(radar), true) => {
+            let m = RadarConfig::from_toml(radar)?.mount;
+            Se2::new(m.x_m, m.y_m, m.yaw_rad)
         }
-    }
-    Ok((est, invalid, odo.keyframes()))
-}
-
-/// The ICP odometry over the recorded tracks: poses, invalid steps, keyframes.
-fn run_icp(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
-    let cfg: MatcherConfig = toml::from_str(settings).context("ICP settings")?;
-    let mut odo = IcpOdometry::new(cfg)?;
+        (None, true) => bail!("the recording has no radar configuration"),
+        (_, false) => Se2::IDENTITY,
+    };
+    let mut driver = method.driver(mount)?;
+    // A frame for each stamp of its first topic: the tracks, or (the grid search) the maps.
+    let stamps: Vec<u64> = match method.topics()[0] {
+        true => rec.tracks.keys().copied().collect(),
+        false => rec.maps.keys().copied().collect(),
+    };
     let (mut est, mut invalid) = (Vec::new(), 0);
-    for (&stamp, tracks) in &rec.tracks {
-        match odo.process_tracks(stamp, tracks, rec.turns.get(&stamp).copied()) {
-            Ok(Some(out)) => {
-                invalid += (out.odometry.flags != 0) as u32;
-                let r = &out.icp;
-                let note = format!(
-                    "{:?}, {} pairs{}, residual {:.3} m, {} iterations",
-                    r.status,
-                    r.points_used,
-                    if out.used_track_ids { " by id" } else { "" },
-                    r.residual_rms_m,
-                    r.iterations
-                );
-                est.push(estimate(stamp, out.odometry.pose, note));
-            }
-            Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
-            Err(e) => eprintln!("frame at {stamp} ns: {e}"),
-        }
-    }
-    Ok((est, invalid, odo.keyframes()))
-}
-
-/// The fused odometry over the recorded tracks, detections, maps and keypoints.
-fn run_fused(rec: &Recorded, settings: &str) -> Result<(Vec<Estimate>, u32, u64)> {
-    let cfg: FusedConfig = toml::from_str(settings).context("fused settings")?;
-    let radar = rec
-        .radar
-        .as_deref()
-        .context("the recording has no radar configuration")?;
-    let m = RadarConfig::from_toml(radar)?.mount;
-    let mut odo = FusedOdometry::new(cfg, Se2::new(m.x_m, m.y_m, m.yaw_rad))?;
-    let (mut est, mut invalid) = (Vec::new(), 0);
-    let none = Vec::new();
-    for (&stamp, tracks) in &rec.tracks {
-        let frame = FusedFrame {
+    let (no_tracks, none) = (Vec::new(), Vec::new());
+    for stamp in stamps {
+        let frame = RadarFrame {
             stamp_ns: stamp,
-            tracks,
+            tracks: rec.tracks.get(&stamp).unwrap_or(&no_tracks),
             turn: rec.turns.get(&stamp).copied(),
             detections: rec.detections.get(&stamp).unwrap_or(&none),
             map: rec.maps.get(&stamp).map(|(h, p)| (h, p.as_slice())),
             keypoints: rec.keypoints.get(&stamp).unwrap_or(&none),
         };
-        match odo.process(&frame) {
+        match driver.process(&frame) {
             Ok(Some(out)) => {
                 invalid += (out.odometry.flags != 0) as u32;
-                est.push(estimate(
-                    stamp,
-                    out.odometry.pose,
+                let s = &out.odometry.step;
+                let note =
                     format!(
-                        "{:?}, {} tracks, {} detections, turn {:+.2}°",
-                        out.sources,
-                        tracks.len(),
-                        frame.detections.len(),
-                        frame.turn.map_or(f64::NAN, |t| t.yaw_rad.to_degrees())
-                    ),
-                ));
+                    "by {:?}{}, {} points, residual {:.3}, {} tracks, {} detections, turn {:+.2}°",
+                    driver.source_names(out.sources),
+                    if out.sources.prediction { " (Doppler and turn)" } else { "" },
+                    s.points_used,
+                    s.residual,
+                    frame.tracks.len(),
+                    frame.detections.len(),
+                    frame.turn.map_or(f64::NAN, |t| t.yaw_rad.to_degrees())
+                );
+                est.push(estimate(stamp, out.odometry.pose, note));
             }
             Ok(None) => est.push(estimate(stamp, Se2::IDENTITY, String::new())),
             Err(e) => eprintln!("frame at {stamp} ns: {e}"),
         }
+        driver.catch_up();
     }
-    eprintln!("steps by source: {:?}", odo.counts());
-    Ok((est, invalid, 0))
+    let counters = driver
+        .counters()
+        .iter()
+        .map(|(k, n)| format!("{k} {n}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Ok((est, invalid, counters))
 }
 
 /// The tracker re-run over the recorded detections with the radar's defaults and
@@ -364,12 +326,7 @@ fn main() -> Result<()> {
             .collect();
         rec.tracks = tracks;
     }
-    let (est, invalid, keyframes) = match method.as_str() {
-        "grid" => run_grid(&rec, &settings)?,
-        "icp" => run_icp(&rec, &settings)?,
-        "fused" => run_fused(&rec, &settings)?,
-        other => bail!("method `{other}`: {usage}"),
-    };
+    let (est, invalid, counters) = run(&rec, &method, &settings)?;
     let notes: Vec<String> = est.iter().map(|e| e.note.clone()).collect();
     let est: Vec<TumPose> = est.into_iter().map(|e| e.pose).collect();
 
@@ -457,7 +414,7 @@ fn main() -> Result<()> {
         println!("{o}");
     }
     println!(
-        "frames {}, invalid steps {invalid}, keyframes {keyframes}; all turns ×{:.4}; yaw drift on the straights {:+.2}° (rms per straight {:.2}°); ATE_yaw rmse {:.3}°",
+        "frames {}, invalid steps {invalid} ({counters}); all turns ×{:.4}; yaw drift on the straights {:+.2}° (rms per straight {:.2}°); ATE_yaw rmse {:.3}°",
         est.len(),
         sum_est / sum_gt.max(f64::MIN_POSITIVE),
         straight_drift.to_degrees(),

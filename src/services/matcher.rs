@@ -1,6 +1,8 @@
-//! matcher: frame-to-frame odometry, integrated in `odom`. Method `icp` (seed 000) matches the
-//! tracked static points; method `grid` (seed 001) scores candidate motions by the Pearson
-//! correlation of the keypoints' range-azimuth ROIs. Publishes each step and the pose, and
+//! matcher: frame-to-frame odometry, integrated in `odom`, by the one driver over the method's
+//! registrations ([`Method`]): `fused` (the default) predicts from Doppler and the tracker's
+//! turn and registers with ICP and the grid search; `icp` (seed 000) matches the tracked
+//! static points alone; `grid` (seed 001) scores candidate motions by the Pearson correlation
+//! of the keypoints' range-azimuth ROIs alone. Publishes each step and the pose, and
 //! writes the trajectory as TUM into the run directory. A restarted matcher continues from the
 //! last pose it published (its checkpoint): the frames it missed are bridged at constant
 //! velocity and flagged, and the TUM file is appended to.
@@ -8,28 +10,24 @@
 use super::RadarConfigWatch;
 use anyhow::{bail, Context, Result};
 use egoradar_matcher::{
-    Continuation, FusedConfig, FusedFrame, FusedOdometry, GridOdometry, GridOdometryConfig,
-    IcpOdometry, MatcherConfig, MeasuredTurn, OdometryConfig, OdometryOutput, PoseCheckpoint,
-    Twist,
+    Continuation, FusedOdometry, MeasuredTurn, Method, OdometryConfig, OdometryOutput,
+    PoseCheckpoint, RadarFrame, Twist,
 };
 use egoradar_node::{
-    run_service, Checkpoint, Counters, Ending, Inputs, ProcessContext, Service, TopicPublisher,
-    TopicSubscriber,
+    run_service, Checkpoint, Counters, Ending, Input, Inputs, ProcessContext, Service,
+    TopicPublisher, TopicSubscriber,
 };
 use egoradar_types::frames::{TumFile, TumPose};
+use egoradar_types::msg::HasStream;
 use egoradar_types::msg::{
     Detection, PoseStamped, RangeAzimuthHeader, Track, FLAG_INVALID, FRAME_ODOM,
 };
-use egoradar_types::topics::{Detections, Keypoints, Odometry, RangeAzimuth, Tracks, Trajectory};
+use egoradar_types::topics::{
+    Detections, Keypoints, Odometry, RangeAzimuth, Topic, Tracks, Trajectory,
+};
 use egoradar_types::Se2;
 use iceoryx2::prelude::*;
-use std::collections::{BTreeMap, VecDeque};
-
-pub enum Method {
-    Icp(MatcherConfig),
-    Grid(GridOdometryConfig),
-    Fused(Box<FusedConfig>),
-}
+use std::collections::BTreeMap;
 
 pub struct Settings {
     method: Method,
@@ -41,28 +39,15 @@ pub fn parse(mut section: toml::Table) -> Result<Settings> {
     let output = super::take_string(&mut section, "trajectory_file")?
         .unwrap_or_else(|| "trajectory.tum".into());
     let method = match method.as_str() {
-        "icp" => {
-            let config: MatcherConfig =
-                section.try_into().context("matcher (icp) configuration")?;
-            IcpOdometry::new(config.clone())?;
-            Method::Icp(config)
-        }
-        "grid" => {
-            let config: GridOdometryConfig =
-                section.try_into().context("matcher (grid) configuration")?;
-            GridOdometry::new(config.clone(), Se2::IDENTITY)?;
-            Method::Grid(config)
-        }
-        "fused" => {
-            let config: FusedConfig =
-                section.try_into().context("matcher (fused) configuration")?;
-            FusedOdometry::new(config.clone(), Se2::IDENTITY)?;
-            Method::Fused(Box::new(config))
-        }
+        "fused" => Method::Fused(section.try_into().context("matcher (fused) configuration")?),
+        "icp" => Method::Icp(section.try_into().context("matcher (icp) configuration")?),
+        "grid" => Method::Grid(section.try_into().context("matcher (grid) configuration")?),
         other => bail!(
             "matcher.method `{other}`: expected `fused` (the default), `icp` (seed 000) or `grid` (seed 001)"
         ),
     };
+    // Bad settings are refused now, by name, not when the radar configuration arrives.
+    method.driver(Se2::IDENTITY)?;
     Ok(Settings { method, output })
 }
 
@@ -236,234 +221,71 @@ impl Counters for PoseStream {
 pub fn run(settings: Settings) -> Result<()> {
     let ctx = ProcessContext::from_env("matcher")?;
     let node = ctx.domain.node(&ctx.process)?;
-    match settings.method {
-        Method::Icp(cfg) => run_icp(&ctx, &node, cfg, &settings.output),
-        Method::Grid(cfg) => run_grid(&ctx, &node, cfg, &settings.output),
-        Method::Fused(cfg) => run_fused(&ctx, &node, *cfg, &settings.output),
-    }
-}
-
-/// Seed 000: tracks → ICP.
-struct IcpMatching<'a> {
-    tracks: &'a TopicSubscriber<Tracks>,
-    icp: IcpOdometry,
-    poses: PoseStream,
-    errors: u64,
-}
-
-fn run_icp(
-    ctx: &ProcessContext,
-    node: &Node<ipc::Service>,
-    cfg: MatcherConfig,
-    file: &str,
-) -> Result<()> {
-    let tracks = TopicSubscriber::<Tracks>::new(node, &ctx.sensor, ctx.pacing)?;
-    let mut matching = IcpMatching {
-        tracks: &tracks,
-        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
-        icp: IcpOdometry::new(cfg)?,
-        errors: 0,
+    let topics = settings.method.topics();
+    let radar_config = RadarConfigWatch::new(&node, &ctx)?;
+    let tracks = subscribe::<Tracks>(&node, &ctx, topics[0])?;
+    let detections = subscribe::<Detections>(&node, &ctx, topics[1])?;
+    let maps = subscribe::<RangeAzimuth>(&node, &ctx, topics[2])?;
+    let keypoints = subscribe::<Keypoints>(&node, &ctx, topics[3])?;
+    let driver = match settings.method.needs_mount() {
+        false => Some(settings.method.driver(Se2::IDENTITY)?),
+        // Held until the radar configuration (the mount) arrives.
+        true => None,
     };
-    run_service(ctx, node, Inputs::new().stream(&tracks), &mut matching)?;
-    Ok(())
-}
-
-impl Service for IcpMatching<'_> {
-    fn on_wake(&mut self) -> Result<()> {
-        let tracks = self.tracks;
-        tracks.drain(|h, ts| {
-            if h.stream.is_end_of_stream() || !self.poses.wants(h.stream.stamp_ns) {
-                return Ok(());
-            }
-            let turn = h
-                .measured_turn()
-                .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
-                    since_stamp_ns,
-                    yaw_rad,
-                });
-            match self.icp.process_tracks(h.stream.stamp_ns, ts, turn) {
-                Ok(step) => self.poses.frame(
-                    h.stream.stamp_ns,
-                    step.as_ref().map(|s| &s.odometry),
-                    self.icp.twist(),
-                ),
-                Err(e) => {
-                    self.errors += 1;
-                    tracing::warn!("frame {}: {e}", h.stream.seq);
-                    Ok(())
-                }
-            }
-        })?;
-        Ok(())
-    }
-
-    fn finish(&mut self, _why: Ending) -> Result<()> {
-        self.poses.finish()
-    }
-}
-
-impl Counters for IcpMatching<'_> {
-    fn counters(&self, out: &mut Vec<(String, u64)>) {
-        self.poses.counters(out);
-        out.push(("matcher.errors".into(), self.errors));
-    }
-}
-
-/// Seed 001: range-azimuth maps and keypoints → grid search. The DSP publishes a frame's map
-/// and keypoints on two topics: they are paired by stamp.
-struct GridMatching<'a> {
-    radar_config: &'a RadarConfigWatch,
-    maps: &'a TopicSubscriber<RangeAzimuth>,
-    keypoints: &'a TopicSubscriber<Keypoints>,
-    cfg: GridOdometryConfig,
-    grid: Option<GridOdometry>,
-    poses: PoseStream,
-    pending_maps: VecDeque<(RangeAzimuthHeader, Vec<f32>)>,
-    pending_keypoints: VecDeque<(u64, Vec<Detection>)>,
-    spare: Vec<Vec<f32>>,
-    errors: u64,
-    unpaired: u64,
-}
-
-fn run_grid(
-    ctx: &ProcessContext,
-    node: &Node<ipc::Service>,
-    cfg: GridOdometryConfig,
-    file: &str,
-) -> Result<()> {
-    let radar_config = RadarConfigWatch::new(node, ctx)?;
-    let maps = TopicSubscriber::<RangeAzimuth>::new(node, &ctx.sensor, ctx.pacing)?;
-    let keypoints = TopicSubscriber::<Keypoints>::new(node, &ctx.sensor, ctx.pacing)?;
-    let mut matching = GridMatching {
+    let mut matching = Matching {
         radar_config: &radar_config,
-        maps: &maps,
-        keypoints: &keypoints,
-        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
-        cfg,
-        grid: None,
-        pending_maps: VecDeque::new(),
-        pending_keypoints: VecDeque::new(),
-        spare: Vec::new(),
+        tracks: tracks.as_ref(),
+        detections: detections.as_ref(),
+        maps: maps.as_ref(),
+        keypoints: keypoints.as_ref(),
+        poses: PoseStream::open(&node, &ctx, &settings.output, settings.method.odometry())?,
+        method: settings.method,
+        topics,
+        driver,
+        pending: BTreeMap::new(),
+        newest: [None; 4],
         errors: 0,
-        unpaired: 0,
+        incomplete: 0,
     };
-    let inputs = Inputs::new()
-        .stream(&maps)
-        .stream(&keypoints)
-        .optional(&radar_config);
-    run_service(ctx, node, inputs, &mut matching)?;
+    let mut inputs = Inputs::new();
+    for input in [
+        tracks.as_ref().map(|t| t as &dyn Input),
+        detections.as_ref().map(|t| t as &dyn Input),
+        maps.as_ref().map(|t| t as &dyn Input),
+        keypoints.as_ref().map(|t| t as &dyn Input),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        inputs = inputs.stream(input);
+    }
+    run_service(&ctx, &node, inputs.optional(&radar_config), &mut matching)?;
     Ok(())
 }
 
-impl Service for GridMatching<'_> {
-    fn on_wake(&mut self) -> Result<()> {
-        if let Some(radar) = self.radar_config.poll()? {
-            let m = radar.mount;
-            self.grid = Some(GridOdometry::new(
-                self.cfg.clone(),
-                Se2::new(m.x_m, m.y_m, m.yaw_rad),
-            )?);
-        }
-        let (maps, keypoints) = (self.maps, self.keypoints);
-        maps.drain(|h, power| {
-            if !h.stream.is_end_of_stream() {
-                let mut buf = self.spare.pop().unwrap_or_default();
-                buf.clear();
-                buf.extend_from_slice(power);
-                self.pending_maps.push_back((*h, buf));
-            }
-            Ok(())
-        })?;
-        keypoints.drain(|h, kps| {
-            if !h.stream.is_end_of_stream() {
-                self.pending_keypoints
-                    .push_back((h.stream.stamp_ns, kps.to_vec()));
-            }
-            Ok(())
-        })?;
-        while let (Some((mh, _)), Some((ks, _))) =
-            (self.pending_maps.front(), self.pending_keypoints.front())
-        {
-            let (ms, ks) = (mh.stream.stamp_ns, *ks);
-            if ms < ks {
-                self.unpaired += 1;
-                if let Some((_, b)) = self.pending_maps.pop_front() {
-                    self.spare.push(b);
-                }
-                continue;
-            }
-            if ks < ms {
-                self.unpaired += 1;
-                self.pending_keypoints.pop_front();
-                continue;
-            }
-            let (mh, power) = self.pending_maps.pop_front().expect("front exists");
-            let (_, kps) = self.pending_keypoints.pop_front().expect("front exists");
-            if !self.poses.wants(ms) {
-                self.spare.push(power);
-                continue;
-            }
-            let Some(g) = self.grid.as_mut() else {
-                self.unpaired += 1;
-                self.spare.push(power);
-                continue;
-            };
-            match g.process(&mh, &power, &kps) {
-                Ok(step) => {
-                    let twist = g.twist();
-                    self.poses
-                        .frame(ms, step.as_ref().map(|s| &s.odometry), twist)?
-                }
-                Err(e) => {
-                    self.errors += 1;
-                    tracing::warn!("frame {}: {e}", mh.stream.seq);
-                }
-            }
-            self.spare.push(power);
-        }
-        Ok(())
-    }
-
-    fn finish(&mut self, _why: Ending) -> Result<()> {
-        let (keyframes, doppler_fused) = self.library_counts();
-        tracing::info!(
-            "{} errors, {keyframes} keyframes, {doppler_fused} steps with Doppler",
-            self.errors
-        );
-        self.poses.finish()
-    }
+fn subscribe<T: Topic>(
+    node: &Node<ipc::Service>,
+    ctx: &ProcessContext,
+    wanted: bool,
+) -> Result<Option<TopicSubscriber<T>>> {
+    wanted
+        .then(|| TopicSubscriber::new(node, &ctx.sensor, ctx.pacing))
+        .transpose()
 }
 
-impl GridMatching<'_> {
-    fn library_counts(&self) -> (u64, u64) {
-        self.grid
-            .as_ref()
-            .map_or((0, 0), |g| (g.keyframes(), g.doppler_fused()))
-    }
-}
-
-impl Counters for GridMatching<'_> {
-    fn counters(&self, out: &mut Vec<(String, u64)>) {
-        let (keyframes, doppler_fused) = self.library_counts();
-        self.poses.counters(out);
-        out.push(("matcher.errors".into(), self.errors));
-        out.push(("matcher.unpaired".into(), self.unpaired));
-        out.push(("matcher.keyframes".into(), keyframes));
-        out.push(("matcher.doppler_fused".into(), doppler_fused));
-    }
-}
-
-/// The default: tracks, detections, maps and keypoints → the fused odometry. The four topics
-/// of a frame are paired by stamp; a frame is matched once every topic has delivered it or
-/// a later frame (streams arrive in order, so what is missing then is lost), with what it has.
-struct FusedMatching<'a> {
+/// The method's topics → the odometry driver → the pose stream. The topics of a frame are
+/// paired by stamp; a frame is matched once every topic has delivered it or a later frame
+/// (streams arrive in order, so what is missing then is lost), with what it has.
+struct Matching<'a> {
     radar_config: &'a RadarConfigWatch,
-    tracks: &'a TopicSubscriber<Tracks>,
-    detections: &'a TopicSubscriber<Detections>,
-    maps: &'a TopicSubscriber<RangeAzimuth>,
-    keypoints: &'a TopicSubscriber<Keypoints>,
-    cfg: FusedConfig,
-    fused: Option<FusedOdometry>,
+    tracks: Option<&'a TopicSubscriber<Tracks>>,
+    detections: Option<&'a TopicSubscriber<Detections>>,
+    maps: Option<&'a TopicSubscriber<RangeAzimuth>>,
+    keypoints: Option<&'a TopicSubscriber<Keypoints>>,
+    method: Method,
+    /// Which of tracks, detections, maps, keypoints it takes.
+    topics: [bool; 4],
+    driver: Option<FusedOdometry>,
     poses: PoseStream,
     pending: BTreeMap<u64, PendingFrame>,
     /// The newest stamp each topic delivered: tracks, detections, maps, keypoints.
@@ -485,98 +307,64 @@ struct PendingFrame {
 }
 
 impl PendingFrame {
-    fn complete(&self, grid: bool) -> bool {
-        self.tracks.is_some()
-            && self.detections.is_some()
-            && (!grid || (self.map.is_some() && self.keypoints.is_some()))
+    /// Every topic in `topics` has delivered it.
+    fn complete(&self, topics: [bool; 4]) -> bool {
+        let has = [
+            self.tracks.is_some(),
+            self.detections.is_some(),
+            self.map.is_some(),
+            self.keypoints.is_some(),
+        ];
+        topics.iter().zip(has).all(|(&wanted, has)| !wanted || has)
     }
 }
 
-fn run_fused(
-    ctx: &ProcessContext,
-    node: &Node<ipc::Service>,
-    cfg: FusedConfig,
-    file: &str,
+/// Every message of `sub` (when subscribed) into its frame's slot, and the newest stamp.
+fn take<T: Topic>(
+    sub: Option<&TopicSubscriber<T>>,
+    pending: &mut BTreeMap<u64, PendingFrame>,
+    newest: &mut Option<u64>,
+    mut put: impl FnMut(&mut PendingFrame, &T::Header, &[T::Element]),
 ) -> Result<()> {
-    let radar_config = RadarConfigWatch::new(node, ctx)?;
-    let tracks = TopicSubscriber::<Tracks>::new(node, &ctx.sensor, ctx.pacing)?;
-    let detections = TopicSubscriber::<Detections>::new(node, &ctx.sensor, ctx.pacing)?;
-    let maps = TopicSubscriber::<RangeAzimuth>::new(node, &ctx.sensor, ctx.pacing)?;
-    let keypoints = TopicSubscriber::<Keypoints>::new(node, &ctx.sensor, ctx.pacing)?;
-    let mut matching = FusedMatching {
-        radar_config: &radar_config,
-        tracks: &tracks,
-        detections: &detections,
-        maps: &maps,
-        keypoints: &keypoints,
-        poses: PoseStream::open(node, ctx, file, &cfg.odometry)?,
-        cfg,
-        fused: None,
-        pending: BTreeMap::new(),
-        newest: [None; 4],
-        errors: 0,
-        incomplete: 0,
-    };
-    let mut inputs = Inputs::new().stream(&tracks).stream(&detections);
-    if matching.cfg.grid_search {
-        inputs = inputs.stream(&maps).stream(&keypoints);
-    }
-    run_service(ctx, node, inputs.optional(&radar_config), &mut matching)?;
+    let Some(sub) = sub else { return Ok(()) };
+    sub.drain(|h, elements| {
+        let stream = h.stream();
+        if !stream.is_end_of_stream() {
+            put(pending.entry(stream.stamp_ns).or_default(), h, elements);
+            *newest = Some(stream.stamp_ns);
+        }
+        Ok(())
+    })?;
     Ok(())
 }
 
-impl FusedMatching<'_> {
+impl Matching<'_> {
     fn take_inputs(&mut self) -> Result<()> {
-        let (pending, newest) = (&mut self.pending, &mut self.newest);
-        self.tracks.drain(|h, ts| {
-            let stamp = h.stream.stamp_ns;
-            if !h.stream.is_end_of_stream() {
-                let turn = h
-                    .measured_turn()
-                    .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
-                        since_stamp_ns,
-                        yaw_rad,
-                    });
-                pending.entry(stamp).or_default().tracks = Some((ts.to_vec(), turn));
-                newest[0] = Some(stamp);
-            }
-            Ok(())
+        let (pending, [tracks, detections, maps, keypoints]) =
+            (&mut self.pending, &mut self.newest);
+        take(self.tracks, pending, tracks, |p, h, ts| {
+            let turn = h
+                .measured_turn()
+                .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
+                    since_stamp_ns,
+                    yaw_rad,
+                });
+            p.tracks = Some((ts.to_vec(), turn));
         })?;
-        self.detections.drain(|h, ds| {
-            let stamp = h.stream.stamp_ns;
-            if !h.stream.is_end_of_stream() {
-                pending.entry(stamp).or_default().detections = Some(ds.to_vec());
-                newest[1] = Some(stamp);
-            }
-            Ok(())
+        take(self.detections, pending, detections, |p, _, ds| {
+            p.detections = Some(ds.to_vec())
         })?;
-        if self.cfg.grid_search {
-            self.maps.drain(|h, power| {
-                let stamp = h.stream.stamp_ns;
-                if !h.stream.is_end_of_stream() {
-                    pending.entry(stamp).or_default().map = Some((*h, power.to_vec()));
-                    newest[2] = Some(stamp);
-                }
-                Ok(())
-            })?;
-            self.keypoints.drain(|h, kps| {
-                let stamp = h.stream.stamp_ns;
-                if !h.stream.is_end_of_stream() {
-                    pending.entry(stamp).or_default().keypoints = Some(kps.to_vec());
-                    newest[3] = Some(stamp);
-                }
-                Ok(())
-            })?;
-        }
-        Ok(())
+        take(self.maps, pending, maps, |p, h, power| {
+            p.map = Some((*h, power.to_vec()))
+        })?;
+        take(self.keypoints, pending, keypoints, |p, _, kps| {
+            p.keypoints = Some(kps.to_vec())
+        })
     }
 
     /// Match the frames that are ready (all of them at the end of the streams).
     fn match_ready(&mut self, all: bool) -> Result<()> {
-        let grid = self.cfg.grid_search;
-        let topics = if grid { 4 } else { 2 };
-        if self.fused.is_none() && !all {
-            // Held until the radar configuration (the mount) arrives.
+        if self.driver.is_none() && !all {
             return Ok(());
         }
         loop {
@@ -588,25 +376,29 @@ impl FusedMatching<'_> {
             };
             let stamp = *entry.key();
             // Every topic has delivered this frame or a later one.
-            let passed = self.newest[..topics]
+            let passed = self
+                .newest
                 .iter()
-                .all(|n| n.is_some_and(|n| n >= stamp));
-            if !(all || backlog || entry.get().complete(grid) || passed) {
+                .zip(self.topics)
+                .all(|(n, wanted)| !wanted || n.is_some_and(|n| n >= stamp));
+            let complete = entry.get().complete(self.topics);
+            if !(all || backlog || complete || passed) {
                 break;
             }
             let frame = entry.remove();
-            if self.fused.is_none() || !self.poses.wants(stamp) {
+            if !self.poses.wants(stamp) {
                 continue;
             }
-            if !frame.complete(grid) {
-                self.incomplete += 1;
-            }
-            let Some((tracks, turn)) = frame.tracks else {
+            let Some(driver) = self.driver.as_mut() else {
                 continue;
             };
+            if !complete {
+                self.incomplete += 1;
+            }
+            let (tracks, turn) = frame.tracks.unwrap_or_default();
             let detections = frame.detections.unwrap_or_default();
             let keypoints = frame.keypoints.unwrap_or_default();
-            let input = FusedFrame {
+            let input = RadarFrame {
                 stamp_ns: stamp,
                 tracks: &tracks,
                 turn,
@@ -614,16 +406,13 @@ impl FusedMatching<'_> {
                 map: frame.map.as_ref().map(|(h, p)| (h, p.as_slice())),
                 keypoints: &keypoints,
             };
-            let Some(fused) = self.fused.as_mut() else {
-                continue;
-            };
-            match fused.process(&input) {
+            match driver.process(&input) {
                 Ok(step) => {
-                    let twist = fused.twist();
+                    let twist = driver.twist();
                     self.poses
                         .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?;
-                    // The grid search's match of a frame ICP measured, off the pose's path.
-                    fused.catch_up();
+                    // What a registration left for after the pose, off the pose's path.
+                    driver.catch_up();
                 }
                 Err(e) => {
                     self.errors += 1;
@@ -635,14 +424,13 @@ impl FusedMatching<'_> {
     }
 }
 
-impl Service for FusedMatching<'_> {
+impl Service for Matching<'_> {
     fn on_wake(&mut self) -> Result<()> {
         if let Some(radar) = self.radar_config.poll()? {
-            let m = radar.mount;
-            self.fused = Some(FusedOdometry::new(
-                self.cfg.clone(),
-                Se2::new(m.x_m, m.y_m, m.yaw_rad),
-            )?);
+            if self.method.needs_mount() {
+                let m = radar.mount;
+                self.driver = Some(self.method.driver(Se2::new(m.x_m, m.y_m, m.yaw_rad))?);
+            }
         }
         self.take_inputs()?;
         self.match_ready(false)
@@ -651,26 +439,24 @@ impl Service for FusedMatching<'_> {
     fn finish(&mut self, _why: Ending) -> Result<()> {
         self.take_inputs()?;
         self.match_ready(true)?;
-        if let Some(f) = &self.fused {
-            tracing::info!("{} errors, steps by source: {:?}", self.errors, f.counts());
+        if let Some(d) = &self.driver {
+            tracing::info!("{} errors, {:?}", self.errors, d.counters());
         }
         self.poses.finish()
     }
 }
 
-impl Counters for FusedMatching<'_> {
+impl Counters for Matching<'_> {
     fn counters(&self, out: &mut Vec<(String, u64)>) {
         self.poses.counters(out);
         out.push(("matcher.errors".into(), self.errors));
         out.push(("matcher.incomplete_frames".into(), self.incomplete));
-        if let Some(f) = &self.fused {
-            let c = f.counts();
-            out.push(("matcher.steps_icp_and_grid".into(), c.icp_and_grid));
-            out.push(("matcher.steps_icp".into(), c.icp));
-            out.push(("matcher.steps_grid".into(), c.grid));
-            out.push(("matcher.steps_doppler_turn".into(), c.prediction));
-            out.push(("matcher.steps_fallback".into(), c.fallback));
-            out.push(("matcher.registrations_refused".into(), c.refused));
+        if let Some(d) = &self.driver {
+            out.extend(
+                d.counters()
+                    .into_iter()
+                    .map(|(k, n)| (format!("matcher.{k}"), n)),
+            );
         }
     }
 }

@@ -1,20 +1,25 @@
-//! The fused odometry, the default matcher: what each measurement of a step is good at, in one
-//! recipe per frame.
+//! The one odometry driver, and the fused default it runs: what each measurement of a step is
+//! good at, in one recipe per frame, over the registrations of [`crate::registration`].
 //!
 //! 1. **Predict**: the step the Doppler ego-velocity ([`crate::doppler`]) and the tracker's
 //!    turn measure by themselves, with their covariance; the constant-velocity prediction
 //!    for what they do not measure.
 //! 2. **Register**: ICP on the tracked static points (seed 000; precise) and the grid search
 //!    on the range-azimuth maps (seed 001; survives turns and few tracks), both started from
-//!    the prediction, so a fast turn does not throw either off. ICP goes first: when its step
-//!    agrees with a measured prediction it is taken at once, and the grid search matches that
-//!    frame after the pose is out ([`FusedOdometry::catch_up`]), off the latency path.
-//! 3. **Fuse**: the registrations that agree with the prediction, combined by their
-//!    information; the Doppler translation into an ICP-only step (fills a corridor's
-//!    unconstrained axis); the turn into a grid-only step. With no registration left, the
-//!    prediction itself, when Doppler and the turn measured it.
+//!    the prediction, so a fast turn does not throw either off. In the order they are
+//!    trusted: once one's step agrees with a measured prediction it is taken at once, and the
+//!    rest match that frame after the pose is out ([`FusedOdometry::catch_up`]), off the
+//!    latency path. Each keeps its own keyframe.
+//! 3. **Fuse**: of the registrations that agree with the prediction, the more trusted where
+//!    they agree (or their information mean, `icp_first = false`); into it what none of them
+//!    took in: the turn into a grid-only step, the Doppler translation into an ICP-only one
+//!    (`doppler_into_icp`). With no registration left, the prediction itself, when Doppler
+//!    and the turn measured it.
 //! 4. **Integrate** the step into `odom`; a step nothing measured is the flagged
 //!    constant-velocity fallback.
+//!
+//! [`FusedOdometry::single`] runs one registration alone instead, as a seed's method: its own
+//! prediction, keyframes and integrator, nothing fused.
 
 use crate::doppler::{
     doppler_translation, doppler_velocity, fuse_doppler, DopplerConfig, RadarVelocity,
@@ -22,10 +27,9 @@ use crate::doppler::{
 use crate::grid_search::{GridError, GridOdometry, GridOdometryConfig};
 use crate::icp_odometry::{IcpOdometry, MatcherConfig, MatcherError, MeasuredTurn};
 use crate::odometry::{positive_finite, Odometry, OdometryConfig, OdometryOutput, StepEstimate};
+use crate::registration::{RadarFrame, Registration};
 use egoradar_types::frames::wrap_angle;
-use egoradar_types::msg::{
-    Detection, OdometryStep, RangeAzimuthHeader, Track, FLAG_INVALID, ODOMETRY_FUSED,
-};
+use egoradar_types::msg::{OdometryStep, FLAG_INVALID, ODOMETRY_FUSED};
 use egoradar_types::Se2;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -102,25 +106,21 @@ pub enum FusedError {
     TimeWentBackwards { last_ns: u64, now_ns: u64 },
 }
 
-/// One frame's inputs. `map` is `None` when the frame has no range-azimuth map (or the grid
-/// search is off); `detections` give the Doppler velocity.
-#[derive(Debug, Clone, Copy)]
-pub struct FusedFrame<'a> {
-    pub stamp_ns: u64,
-    pub tracks: &'a [Track],
-    pub turn: Option<MeasuredTurn>,
-    pub detections: &'a [Detection],
-    pub map: Option<(&'a RangeAzimuthHeader, &'a [f32])>,
-    pub keypoints: &'a [Detection],
-}
-
-/// What measured a step.
+/// What measured a step: the registrations (bit `i`: the driver's `i`-th, see
+/// [`FusedOdometry::source_names`]), or Doppler and the turn alone (no registration agreed).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct StepSources {
-    pub icp: bool,
-    pub grid: bool,
-    /// Doppler and the turn alone (no registration agreed).
+    pub registrations: u32,
     pub prediction: bool,
+}
+
+impl StepSources {
+    fn registration(i: usize) -> Self {
+        Self {
+            registrations: 1 << i,
+            prediction: false,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,11 +130,10 @@ pub struct FusedOutput {
 }
 
 /// Steps by what measured them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct FusedCounts {
-    pub icp_and_grid: u64,
-    pub icp: u64,
-    pub grid: u64,
+    /// Indexed by [`StepSources::registrations`].
+    pub registered: Vec<u64>,
     pub prediction: u64,
     pub fallback: u64,
     /// Registrations refused for disagreeing with the prediction.
@@ -154,6 +153,8 @@ struct Prediction {
     measured: bool,
     /// The step's interval, s.
     dt: f64,
+    /// The constant-velocity step over it.
+    constant_velocity: Se2,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -162,17 +163,63 @@ struct Measured {
     cov: Matrix3<f64>,
 }
 
+/// A registration and how the driver takes its steps.
+struct Slot {
+    registration: Box<dyn Registration>,
+    /// Start it from the prediction's translation too (else constant velocity's, at the
+    /// predicted turn).
+    start_from_doppler: bool,
+    /// Its covariance is taken this many times larger.
+    covariance_scale: f64,
+    /// Its yaw sigma grows by this fraction of the step's turn.
+    turn_sigma_fraction: f64,
+}
+
+impl Slot {
+    fn start(&self, prediction: Option<&Prediction>) -> Option<Se2> {
+        prediction.map(|p| match self.start_from_doppler {
+            true => p.step,
+            false => Se2::new(p.constant_velocity.x, p.constant_velocity.y, p.step.yaw),
+        })
+    }
+
+    /// Its match of the staged frame, as a measured step from the frame stamped `from`
+    /// (covariance adjusted), when valid. A failed match is logged: it fails the step of one
+    /// registration, not the frame.
+    fn register(&mut self, start: Option<Se2>, from: Option<u64>) -> Option<Measured> {
+        let out = match self.registration.register(start) {
+            Ok(out) => out?,
+            Err(e) => {
+                tracing::debug!("{} skipped a frame: {e}", self.registration.name());
+                return None;
+            }
+        };
+        let mut m = measured(&out.step, out.flags, from)?;
+        m.cov *= self.covariance_scale;
+        m.cov[(2, 2)] += (self.turn_sigma_fraction * m.step.yaw).powi(2);
+        Some(m)
+    }
+}
+
+/// The one odometry driver: [`FusedOdometry::new`] the fused recipe (the module's), over the
+/// registrations in the order they are trusted (ICP, then the grid search);
+/// [`FusedOdometry::single`] one registration alone, as a seed's method runs, its steps and
+/// poses its own.
 pub struct FusedOdometry {
     cfg: FusedConfig,
     mount: Se2,
-    icp: IcpOdometry,
-    grid: Option<GridOdometry>,
+    registrations: Vec<Slot>,
+    /// Off: [`FusedOdometry::single`].
+    fusion: bool,
     odo: Odometry,
     prev_stamp_ns: Option<u64>,
     prev_velocity: Option<RadarVelocity>,
     counts: FusedCounts,
-    /// The grid search's start for the frame it has staged but not matched yet.
-    grid_deferred: Option<Option<Se2>>,
+    /// This frame's measured step of each registration (reused).
+    steps: Vec<Option<Measured>>,
+    /// Registrations with a frame staged whose match waits for [`Self::catch_up`], and the
+    /// start of each.
+    deferred: Vec<(usize, Option<Se2>)>,
 }
 
 impl FusedOdometry {
@@ -197,44 +244,115 @@ impl FusedOdometry {
             .validate()
             .and_then(|_| cfg.doppler.validate())
             .map_err(|(f, r)| FusedError::Config(f, r))?;
-        let icp = IcpOdometry::new(cfg.icp.clone())?;
-        let grid = cfg
-            .grid_search
-            .then(|| GridOdometry::new(cfg.grid.clone(), mount))
-            .transpose()?;
-        Ok(Self {
+        let mut registrations = vec![Slot {
+            registration: Box::new(IcpOdometry::new(cfg.icp.clone())?),
+            start_from_doppler: cfg.icp_from_doppler,
+            covariance_scale: 1.0,
+            turn_sigma_fraction: cfg.icp_turn_sigma_fraction,
+        }];
+        if cfg.grid_search {
+            registrations.push(Slot {
+                registration: Box::new(GridOdometry::new(cfg.grid.clone(), mount)?),
+                start_from_doppler: true,
+                covariance_scale: cfg.grid_covariance_scale,
+                turn_sigma_fraction: 0.0,
+            });
+        }
+        Ok(Self::with(cfg, mount, registrations, true))
+    }
+
+    /// One registration alone, its own prediction and integrator: a seed's method.
+    pub fn single(registration: Box<dyn Registration>) -> Self {
+        let slot = Slot {
+            registration,
+            start_from_doppler: true,
+            covariance_scale: 1.0,
+            turn_sigma_fraction: 0.0,
+        };
+        Self::with(FusedConfig::default(), Se2::IDENTITY, vec![slot], false)
+    }
+
+    fn with(cfg: FusedConfig, mount: Se2, registrations: Vec<Slot>, fusion: bool) -> Self {
+        let n = registrations.len();
+        Self {
             odo: Odometry::new(cfg.odometry.clone()),
             cfg,
             mount,
-            icp,
-            grid,
+            registrations,
+            fusion,
             prev_stamp_ns: None,
             prev_velocity: None,
-            counts: FusedCounts::default(),
-            grid_deferred: None,
-        })
+            counts: FusedCounts {
+                registered: vec![0; 1 << n],
+                ..FusedCounts::default()
+            },
+            steps: vec![None; n],
+            deferred: Vec::with_capacity(n),
+        }
     }
 
+    /// The odometry whose poses it publishes.
     pub fn odometry(&self) -> &Odometry {
-        &self.odo
+        match self.fusion {
+            true => &self.odo,
+            false => self.registrations[0].registration.odometry(),
+        }
     }
     pub fn twist(&self) -> Option<crate::Twist> {
-        self.odo.twist()
+        self.odometry().twist()
     }
-    pub fn counts(&self) -> FusedCounts {
-        self.counts
+    pub fn counts(&self) -> &FusedCounts {
+        &self.counts
     }
-    /// The grid search's own odometry (`None` with the grid search off).
-    pub fn grid_odometry(&self) -> Option<&Odometry> {
-        self.grid.as_ref().map(|g| g.odometry())
+    /// A registration by name (`icp`, `grid`).
+    pub fn registration(&self, name: &str) -> Option<&dyn Registration> {
+        self.registrations
+            .iter()
+            .map(|s| &*s.registration)
+            .find(|r| r.name() == name)
     }
-    /// Whether the grid search has a frame staged whose match [`Self::catch_up`] will run.
-    pub fn grid_behind(&self) -> bool {
-        self.grid_deferred.is_some()
+    /// The names of the registrations that measured a step.
+    pub fn source_names(&self, sources: StepSources) -> Vec<&'static str> {
+        self.registrations
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| sources.registrations & (1 << i) != 0)
+            .map(|(_, s)| s.registration.name())
+            .collect()
+    }
+    /// Steps by what measured them (`icp_and_grid`, `icp`, `grid`, `doppler_turn`,
+    /// `fallback`), registrations refused, and each registration's own counters.
+    pub fn counters(&self) -> Vec<(String, u64)> {
+        let mut out = Vec::new();
+        if self.fusion {
+            for (mask, &n) in self.counts.registered.iter().enumerate().skip(1) {
+                let sources = StepSources {
+                    registrations: mask as u32,
+                    prediction: false,
+                };
+                out.push((
+                    format!("steps_{}", self.source_names(sources).join("_and_")),
+                    n,
+                ));
+            }
+            out.push(("steps_doppler_turn".into(), self.counts.prediction));
+            out.push(("steps_fallback".into(), self.counts.fallback));
+            out.push(("registrations_refused".into(), self.counts.refused));
+        }
+        for s in &self.registrations {
+            for (k, n) in s.registration.counters() {
+                out.push((format!("{}.{k}", s.registration.name()), n));
+            }
+        }
+        out
+    }
+    /// Whether a registration has a frame staged whose match [`Self::catch_up`] will run.
+    pub fn behind(&self) -> bool {
+        !self.deferred.is_empty()
     }
 
     /// One frame; `None` for the first. Then [`Self::catch_up`] once its pose is out.
-    pub fn process(&mut self, f: &FusedFrame) -> Result<Option<FusedOutput>, FusedError> {
+    pub fn process(&mut self, f: &RadarFrame) -> Result<Option<FusedOutput>, FusedError> {
         self.catch_up();
         if let Some(last_ns) = self.prev_stamp_ns.filter(|&p| f.stamp_ns < p) {
             return Err(FusedError::TimeWentBackwards {
@@ -242,6 +360,10 @@ impl FusedOdometry {
                 now_ns: f.stamp_ns,
             });
         }
+        if !self.fusion {
+            return self.single_step(f);
+        }
+        // 1. Predict.
         let velocity = if self.cfg.doppler.enabled {
             doppler_velocity(f.detections, &self.cfg.doppler)
         } else {
@@ -256,56 +378,46 @@ impl FusedOdometry {
             let dt = (f.stamp_ns - p) as f64 * 1e-9;
             self.predict(dt, prev_velocity.as_ref(), velocity.as_ref(), turn)
         });
-        // Register: both matchers see every frame (each keeps its last one), from the prediction.
-        let start = prediction.map(|p| p.step);
-        let icp_start = match (prediction, prev) {
-            (Some(p), Some(from)) if !self.cfg.icp_from_doppler => {
-                let cv = self.odo.predict_step((f.stamp_ns - from) as f64 * 1e-9);
-                Some(Se2::new(cv.x, cv.y, p.step.yaw))
-            }
-            _ => start,
-        };
-        let icp = self
-            .icp
-            .process_tracks_from(f.stamp_ns, f.tracks, f.turn, icp_start)?
-            .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
-            .map(|mut m| {
-                m.cov[(2, 2)] += (self.cfg.icp_turn_sigma_fraction * m.step.yaw).powi(2);
-                m
-            });
-        // ICP alone when it agrees with a measured prediction: the grid search is matched
-        // after the pose is out (`catch_up`).
-        let icp_trusted = self.cfg.icp_first
-            && self.cfg.grid_off_latency_path
-            && prediction.is_some_and(|p| {
-                p.measured
-                    && icp.is_some_and(|m| {
-                        self.prior_distance2(&m, &p, prev_velocity.as_ref(), velocity.as_ref())
-                            .is_some_and(|d2| d2 <= self.cfg.max_prior_disagreement_sigma.powi(2))
-                    })
-            });
-        let grid = match (self.grid.as_mut(), f.map) {
-            (Some(g), Some((h, power))) => match g.stage(h, power, f.keypoints) {
-                Ok(()) if icp_trusted => {
-                    self.grid_deferred = Some(start);
-                    None
-                }
-                Ok(()) => {
-                    Self::grid_step(g.match_staged(start), self.cfg.grid_covariance_scale, prev)
-                }
+        // 2. Register, in the order they are trusted, each from the prediction. Once one
+        // agrees with a measured prediction it is taken, and the rest match their frame after
+        // the pose is out (`catch_up`).
+        let mut trusted = false;
+        for i in 0..self.registrations.len() {
+            self.steps[i] = None;
+            let slot = &mut self.registrations[i];
+            match slot.registration.stage(f) {
+                Ok(true) => {}
+                Ok(false) => continue,
                 Err(e) => {
-                    tracing::debug!("grid search skipped a frame: {e}");
-                    None
+                    tracing::debug!("{} skipped a frame: {e}", slot.registration.name());
+                    continue;
                 }
-            },
-            _ => None,
-        };
+            }
+            let start = slot.start(prediction.as_ref());
+            if trusted {
+                self.deferred.push((i, start));
+                continue;
+            }
+            let step = slot.register(start, prev);
+            self.steps[i] = step;
+            trusted = self.cfg.icp_first
+                && self.cfg.grid_off_latency_path
+                && prediction.is_some_and(|p| {
+                    p.measured
+                        && step.is_some_and(|m| {
+                            self.prior_distance2(&m, &p, prev_velocity.as_ref(), velocity.as_ref())
+                                .is_some_and(|d2| {
+                                    d2 <= self.cfg.max_prior_disagreement_sigma.powi(2)
+                                })
+                        })
+                });
+        }
         let (Some(from), Some(prediction)) = (prev, prediction) else {
             return Ok(None);
         };
-        let dt = (f.stamp_ns - from) as f64 * 1e-9;
-        let (estimate, sources) =
-            self.fuse(prediction, icp, grid, turn, prev_velocity, velocity, dt);
+        // 3. Fuse.
+        let (estimate, sources) = self.fuse(prediction, turn, prev_velocity, velocity);
+        // 4. Integrate.
         let odometry = self.odo.integrate(&StepEstimate {
             from_stamp_ns: from,
             to_stamp_ns: f.stamp_ns,
@@ -319,32 +431,33 @@ impl FusedOdometry {
         Ok(Some(FusedOutput { odometry, sources }))
     }
 
-    /// The grid search's match of the frame it staged last, when [`Self::process`] took its
-    /// step without it: keeps its scans and keyframes going. Cheap when nothing waits.
-    pub fn catch_up(&mut self) {
-        if let (Some(start), Some(g)) = (self.grid_deferred.take(), self.grid.as_mut()) {
-            if let Err(e) = g.match_staged(start) {
-                tracing::debug!("grid search (after the pose) failed: {e}");
-            }
+    /// [`Self::single`]'s step: the registration's own, from its own prediction.
+    fn single_step(&mut self, f: &RadarFrame) -> Result<Option<FusedOutput>, FusedError> {
+        let registration = &mut self.registrations[0].registration;
+        if !registration.stage(f)? {
+            return Ok(None);
         }
+        self.prev_stamp_ns = Some(f.stamp_ns);
+        Ok(registration.register(None)?.map(|odometry| {
+            let valid = odometry.flags & FLAG_INVALID == 0;
+            FusedOutput {
+                odometry,
+                sources: if valid {
+                    StepSources::registration(0)
+                } else {
+                    StepSources::default()
+                },
+            }
+        }))
     }
 
-    /// A grid-search match as a measured step (its covariance scaled), when valid.
-    fn grid_step(
-        out: Result<Option<crate::grid_search::GridMatchOutput>, GridError>,
-        scale: f64,
-        prev: Option<u64>,
-    ) -> Option<Measured> {
-        match out {
-            Ok(o) => o
-                .and_then(|o| measured(&o.odometry.step, o.odometry.flags, prev))
-                .map(|mut m| {
-                    m.cov *= scale;
-                    m
-                }),
-            Err(e) => {
-                tracing::debug!("grid search skipped a frame: {e}");
-                None
+    /// The matches of the frame the registrations staged last and [`Self::process`] took
+    /// its step without: keeps their scans and keyframes going. Cheap when nothing waits.
+    pub fn catch_up(&mut self) {
+        for (i, start) in self.deferred.drain(..) {
+            let r = &mut self.registrations[i].registration;
+            if let Err(e) = r.register(start) {
+                tracing::debug!("{} (after the pose) failed: {e}", r.name());
             }
         }
     }
@@ -406,115 +519,130 @@ impl FusedOdometry {
             cov,
             measured: doppler && turn.is_some(),
             dt,
+            constant_velocity: cv,
         }
     }
 
-    /// Combine what measured the step (see the module's recipe). `None`: nothing did.
-    #[allow(clippy::too_many_arguments)]
+    /// Combine this frame's registered steps (see the module's recipe). `None`: nothing
+    /// measured the step.
     fn fuse(
         &mut self,
         prediction: Prediction,
-        icp: Option<Measured>,
-        grid: Option<Measured>,
+        turn: Option<MeasuredTurn>,
+        prev_v: Option<RadarVelocity>,
+        curr_v: Option<RadarVelocity>,
+    ) -> (Option<Measured>, StepSources) {
+        let gate = self.cfg.max_prior_disagreement_sigma;
+        let mut chosen: Option<(Measured, f64, StepSources)> = None;
+        for (i, step) in self.steps.iter().enumerate() {
+            let Some(b) = step else { continue };
+            let Some(db) = self.prior_distance2(b, &prediction, prev_v.as_ref(), curr_v.as_ref())
+            else {
+                continue;
+            };
+            if db > gate * gate {
+                self.counts.refused += 1;
+                continue;
+            }
+            let ib = StepSources::registration(i);
+            chosen = Some(match chosen {
+                None => (*b, db, ib),
+                // The more trusted where the two agree; where they disagree, the one nearer a
+                // measured prediction, else the later (ICP on tracks loses itself in fast
+                // turns, the grid search does not).
+                Some((a, da, ia)) if self.cfg.icp_first => {
+                    let agree = mahalanobis2(&a.step, &a.cov, &b.step, &b.cov)
+                        .is_some_and(|d2| d2 <= gate * gate);
+                    if agree || (prediction.measured && da <= db) {
+                        (a, da, ia)
+                    } else {
+                        (*b, db, ib)
+                    }
+                }
+                Some((a, da, ia)) => match information_mean(&a, b, gate) {
+                    Some(m) => {
+                        let both = StepSources {
+                            registrations: ia.registrations | ib.registrations,
+                            prediction: false,
+                        };
+                        (m, da.min(db), both)
+                    }
+                    // The two disagree with each other: the one nearer the prediction.
+                    None if da <= db => (a, da, ia),
+                    None => (*b, db, ib),
+                },
+            });
+        }
+        let (fused, sources) = match chosen {
+            Some((mut m, _, sources)) => {
+                self.add_what_it_did_not_take(&mut m, sources, turn, prev_v, curr_v, prediction.dt);
+                (Some(m), sources)
+            }
+            None if prediction.measured => {
+                let m = Measured {
+                    step: prediction.step,
+                    cov: prediction.cov,
+                };
+                let sources = StepSources {
+                    registrations: 0,
+                    prediction: true,
+                };
+                (Some(m), sources)
+            }
+            None => (None, StepSources::default()),
+        };
+        match (sources.registrations, sources.prediction) {
+            (0, true) => self.counts.prediction += 1,
+            (0, false) => self.counts.fallback += 1,
+            (mask, _) => self.counts.registered[mask as usize] += 1,
+        }
+        (fused, sources)
+    }
+
+    /// Into the chosen step what none of its registrations took in: the Doppler translation
+    /// (ICP's; with `doppler_into_icp`) and the tracker's turn (the grid search's).
+    fn add_what_it_did_not_take(
+        &self,
+        m: &mut Measured,
+        sources: StepSources,
         turn: Option<MeasuredTurn>,
         prev_v: Option<RadarVelocity>,
         curr_v: Option<RadarVelocity>,
         dt: f64,
-    ) -> (Option<Measured>, StepSources) {
-        let gate = self.cfg.max_prior_disagreement_sigma;
-        let mut refused = 0;
-        let mut agree = |m: Option<Measured>| -> Option<(Measured, f64)> {
-            let m = m?;
-            let d2 = self.prior_distance2(&m, &prediction, prev_v.as_ref(), curr_v.as_ref())?;
-            if d2 <= gate * gate {
-                Some((m, d2))
-            } else {
-                refused += 1;
-                None
+    ) {
+        let (mut took_turn, mut took_doppler) = (false, false);
+        for (i, s) in self.registrations.iter().enumerate() {
+            if sources.registrations & (1 << i) != 0 {
+                let takes = s.registration.takes();
+                took_turn |= takes.turn;
+                took_doppler |= takes.doppler;
             }
-        };
-        let (icp, grid) = (agree(icp), agree(grid));
-        self.counts.refused += refused;
-        let mut sources = StepSources {
-            icp: icp.is_some(),
-            grid: grid.is_some(),
-            prediction: false,
-        };
-        let mut fused = match (icp, grid) {
-            // ICP where the grid search agrees; where they disagree, the one nearer a measured
-            // prediction, else the grid search (ICP on tracks loses itself in fast turns).
-            (Some((a, da)), Some((b, db))) if self.cfg.icp_first => {
-                let agree = mahalanobis2(&a.step, &a.cov, &b.step, &b.cov)
-                    .is_some_and(|d2| d2 <= gate * gate);
-                if agree || (prediction.measured && da <= db) {
-                    sources.grid = false;
-                    Some(a)
-                } else {
-                    sources.icp = false;
-                    Some(b)
-                }
-            }
-            (Some((a, da)), Some((b, db))) => match information_mean(&a, &b, gate) {
-                Some(m) => Some(m),
-                // The two disagree with each other: the one nearer the prediction.
-                None if da <= db => {
-                    sources.grid = false;
-                    Some(a)
-                }
-                None => {
-                    sources.icp = false;
-                    Some(b)
-                }
-            },
-            (Some((a, _)), None) => Some(a),
-            (None, Some((b, _))) => Some(b),
-            (None, None) => None,
-        };
-        if let Some(m) = fused.as_mut() {
-            // What the registration did not already take in: Doppler into ICP's step (the
-            // grid search fuses it itself), the turn into the grid's (ICP fuses it itself).
-            if sources.icp && !sources.grid && self.cfg.doppler_into_icp {
-                if let (Some(p), Some(c)) = (prev_v.as_ref(), curr_v.as_ref()) {
-                    // The translation only: through ICP's dy–dyaw correlation Doppler moved
-                    // the yaw of a loop's corners (ATE_yaw 0.70° → 2.18°).
-                    for (r, k) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
-                        m.cov[(r, k)] = 0.0;
-                    }
-                    fuse_doppler(
-                        &mut m.step,
-                        &mut m.cov,
-                        &self.mount,
-                        p,
-                        c,
-                        dt,
-                        &self.cfg.doppler,
-                    );
-                }
-            }
-            if sources.grid && !sources.icp {
-                if let Some(t) = turn {
-                    if let Some((s, c)) = self.cfg.icp.tracker_turn.fuse(m.step, &m.cov, t.yaw_rad)
-                    {
-                        (m.step, m.cov) = (s, c);
-                    }
-                }
-            }
-        } else if prediction.measured {
-            sources.prediction = true;
-            fused = Some(Measured {
-                step: prediction.step,
-                cov: prediction.cov,
-            });
         }
-        let c = &mut self.counts;
-        match (sources.icp, sources.grid, sources.prediction) {
-            (true, true, _) => c.icp_and_grid += 1,
-            (true, false, _) => c.icp += 1,
-            (false, true, _) => c.grid += 1,
-            (false, false, true) => c.prediction += 1,
-            _ => c.fallback += 1,
+        if !took_doppler && self.cfg.doppler_into_icp {
+            if let (Some(p), Some(c)) = (prev_v.as_ref(), curr_v.as_ref()) {
+                // The translation only: through ICP's dy–dyaw correlation Doppler moved the
+                // yaw of a loop's corners (ATE_yaw 0.70° → 2.18°).
+                for (r, k) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
+                    m.cov[(r, k)] = 0.0;
+                }
+                fuse_doppler(
+                    &mut m.step,
+                    &mut m.cov,
+                    &self.mount,
+                    p,
+                    c,
+                    dt,
+                    &self.cfg.doppler,
+                );
+            }
         }
-        (fused, sources)
+        if !took_turn {
+            if let Some(t) = turn {
+                if let Some((s, c)) = self.cfg.icp.tracker_turn.fuse(m.step, &m.cov, t.yaw_rad) {
+                    (m.step, m.cov) = (s, c);
+                }
+            }
+        }
     }
 }
 
@@ -568,7 +696,7 @@ fn information_mean(a: &Measured, b: &Measured, gate: f64) -> Option<Measured> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use egoradar_types::msg::TRACK_CONFIRMED;
+    use egoradar_types::msg::{Detection, RangeAzimuthHeader, Track, TRACK_CONFIRMED};
 
     /// A platform driving at `v` m/s and turning at `w` rad/s past 14 static pillars: frame
     /// `k`'s confirmed tracks (base_link) and detections (radar at the origin, Doppler of each).
@@ -610,6 +738,23 @@ mod tests {
         (tracks, detections)
     }
 
+    /// A frame of tracks and detections, without a map.
+    fn without_map<'a>(
+        stamp_ns: u64,
+        tracks: &'a [Track],
+        turn: Option<MeasuredTurn>,
+        detections: &'a [Detection],
+    ) -> RadarFrame<'a> {
+        RadarFrame {
+            stamp_ns,
+            tracks,
+            turn,
+            detections,
+            map: None,
+            keypoints: &[],
+        }
+    }
+
     /// The step of `dt` seconds along an arc at speed `v` and yaw rate `w`.
     fn arc_step(v: f64, w: f64, dt: f64) -> Se2 {
         let th = w * dt;
@@ -635,14 +780,7 @@ mod tests {
                 yaw_rad: w * dt,
             });
             let out = fused
-                .process(&FusedFrame {
-                    stamp_ns: stamp,
-                    tracks: &tracks,
-                    turn,
-                    detections: &detections,
-                    map: None,
-                    keypoints: &[],
-                })
+                .process(&without_map(stamp, &tracks, turn, &detections))
                 .unwrap();
             let Some(out) = out else {
                 assert_eq!(k, 0, "only the first frame has no step");
@@ -656,21 +794,16 @@ mod tests {
                     && (s.dyaw_rad - truth.yaw).abs() < 1e-3,
                 "frame {k}: {s:?} against {truth:?}"
             );
-            let expected = if k >= 8 {
-                StepSources {
-                    prediction: true,
-                    ..StepSources::default()
-                }
-            } else {
-                StepSources {
-                    icp: true,
-                    ..StepSources::default()
-                }
-            };
-            assert_eq!(out.sources, expected, "frame {k}");
+            let by: &[&str] = if k >= 8 { &[] } else { &["icp"] };
+            assert_eq!(fused.source_names(out.sources), by, "frame {k}");
+            assert_eq!(out.sources.prediction, k >= 8, "frame {k}");
         }
         let c = fused.counts();
-        assert_eq!((c.icp, c.prediction, c.fallback), (7, 4, 0), "{c:?}");
+        assert_eq!(
+            (c.registered[1], c.prediction, c.fallback),
+            (7, 4, 0),
+            "{c:?}"
+        );
     }
 
     /// The drive of [`frame_inputs`] with range-azimuth maps of the same pillars rendered for
@@ -740,7 +873,7 @@ mod tests {
                 };
                 let keypoints = scene.keypoints(&g, Se2::IDENTITY, pose);
                 let out = fused
-                    .process(&FusedFrame {
+                    .process(&RadarFrame {
                         stamp_ns: stamp,
                         tracks: &tracks,
                         turn: (k > 0).then(|| MeasuredTurn {
@@ -752,19 +885,23 @@ mod tests {
                         keypoints: &keypoints,
                     })
                     .unwrap();
-                behind.push(fused.grid_behind());
+                behind.push(fused.behind());
                 fused.catch_up();
-                assert!(!fused.grid_behind());
+                assert!(!fused.behind());
                 if let Some(o) = out {
-                    poses.push((o.odometry.pose, o.sources));
+                    poses.push((o.odometry.pose, fused.source_names(o.sources)));
                 }
             }
-            (poses, behind, fused.grid_odometry().unwrap().pose())
+            (
+                poses,
+                behind,
+                fused.registration("grid").unwrap().odometry().pose(),
+            )
         };
         let (inline, inline_behind, inline_grid) = run(false);
         let (deferred, deferred_behind, deferred_grid) = run(true);
         assert_eq!(inline, deferred, "the same poses either way");
-        assert!(inline.iter().all(|(_, s)| s.icp && !s.grid), "{inline:?}");
+        assert!(inline.iter().all(|(_, s)| s == &["icp"]), "{inline:?}");
         assert!(inline_behind.iter().all(|b| !b));
         // Frame 0 has no step (nothing to defer); every later one is ICP's, measured.
         assert!(!deferred_behind[0]);
@@ -784,12 +921,45 @@ mod tests {
         );
     }
 
+    /// A seed's method through the driver is that registration's own odometry, step for
+    /// step: the same poses as [`IcpOdometry::process_tracks`] called directly.
+    #[test]
+    fn one_registration_alone_is_its_own_odometry() {
+        let (v, w, dt) = (1.0, 0.4, 0.1);
+        let mut direct = IcpOdometry::new(MatcherConfig::default()).unwrap();
+        let mut driver = FusedOdometry::single(Box::new(
+            IcpOdometry::new(MatcherConfig::default()).unwrap(),
+        ));
+        for k in 0..10u32 {
+            let (tracks, detections) = frame_inputs(k, v, w, dt);
+            let stamp = k as u64 * 100_000_000;
+            let turn = (k > 0).then(|| MeasuredTurn {
+                since_stamp_ns: stamp - 100_000_000,
+                yaw_rad: w * dt,
+            });
+            let expected = direct.process_tracks(stamp, &tracks, turn).unwrap();
+            let out = driver
+                .process(&without_map(stamp, &tracks, turn, &detections))
+                .unwrap();
+            assert_eq!(
+                out.map(|o| o.odometry),
+                expected.map(|e| e.odometry),
+                "frame {k}"
+            );
+            if let Some(o) = out {
+                assert_eq!(driver.source_names(o.sources), ["icp"]);
+            }
+        }
+        assert_eq!(driver.odometry().pose(), direct.odometry().pose());
+        assert!(!driver.behind());
+    }
+
     #[test]
     fn nothing_measured_is_the_flagged_fallback_and_bad_settings_are_refused() {
         let mut fused = FusedOdometry::new(FusedConfig::default(), Se2::IDENTITY).unwrap();
         for k in 0..3u64 {
             let out = fused
-                .process(&FusedFrame {
+                .process(&RadarFrame {
                     stamp_ns: k * 100_000_000,
                     tracks: &[],
                     turn: None,
@@ -803,7 +973,7 @@ mod tests {
             }
         }
         assert_eq!(fused.counts().fallback, 2);
-        let late = fused.process(&FusedFrame {
+        let late = fused.process(&RadarFrame {
             stamp_ns: 1,
             tracks: &[],
             turn: None,

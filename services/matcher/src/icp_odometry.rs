@@ -208,6 +208,8 @@ pub struct IcpOdometry {
     prev: Option<Frame>,
     odo: Odometry,
     scratch: Frame,
+    /// A frame loaded by [`IcpOdometry::stage_tracks`], not yet matched, and its turn.
+    staged: Option<(Frame, Option<MeasuredTurn>)>,
     /// Poses are kept relative to the keyframe; the platform's pose in `odom` is the
     /// integrator's, which composes the chosen steps.
     keyframes: KeyframeChain<Frame>,
@@ -231,6 +233,7 @@ impl IcpOdometry {
             prev: None,
             odo,
             scratch: Frame::default(),
+            staged: None,
             keyframes: KeyframeChain::default(),
         })
     }
@@ -256,19 +259,19 @@ impl IcpOdometry {
         tracks: &[Track],
         turn: Option<MeasuredTurn>,
     ) -> Result<Option<MatchOutput>, MatcherError> {
-        self.process_tracks_from(stamp_ns, tracks, turn, None)
+        self.stage_tracks(stamp_ns, tracks, turn);
+        self.match_staged(None)
     }
 
-    /// [`Self::process_tracks`], ICP started from `prior` (the platform step from the last
-    /// frame, e.g. a measured motion) instead of the constant-velocity prediction.
-    pub fn process_tracks_from(
-        &mut self,
-        stamp_ns: u64,
-        tracks: &[Track],
-        turn: Option<MeasuredTurn>,
-        prior: Option<Se2>,
-    ) -> Result<Option<MatchOutput>, MatcherError> {
-        let mut frame = std::mem::take(&mut self.scratch);
+    /// Load a frame's usable tracks for [`Self::match_staged`] (the registration interface's
+    /// cheap half, [`crate::registration`]). A frame staged and not matched is replaced by
+    /// the next one staged.
+    pub fn stage_tracks(&mut self, stamp_ns: u64, tracks: &[Track], turn: Option<MeasuredTurn>) {
+        let mut frame = self
+            .staged
+            .take()
+            .map(|(f, _)| f)
+            .unwrap_or_else(|| std::mem::take(&mut self.scratch));
         frame.points.clear();
         frame.ids.clear();
         frame.var.clear();
@@ -290,7 +293,20 @@ impl IcpOdometry {
             }
         }
         frame.stamp_ns = stamp_ns;
-        self.process_frame(frame, turn, prior)
+        self.staged = Some((frame, turn));
+    }
+
+    /// Match the staged frame against the last one, ICP started from `prior` (the platform
+    /// step from the last frame, e.g. a measured motion; `None`: the constant-velocity
+    /// prediction); `None` for the first frame or when nothing is staged.
+    pub fn match_staged(
+        &mut self,
+        prior: Option<Se2>,
+    ) -> Result<Option<MatchOutput>, MatcherError> {
+        match self.staged.take() {
+            Some((frame, turn)) => self.process_frame(frame, turn, prior),
+            None => Ok(None),
+        }
     }
 
     /// One frame of bare points (ids, if given, must be as many as the points).

@@ -11,8 +11,12 @@
 //! - [`keyframe`]: the relative-pose filter both drivers use to match against a keyframe;
 //! - [`doppler`]: the ego-velocity from the detections' radial velocities (REVE), and its
 //!   fusion into a step;
-//! - [`fused`]: the default matcher: Doppler and the tracker's turn predict, ICP and the grid
-//!   search register from the prediction, what agrees is fused and integrated.
+//! - [`method`]: the fused default or a seed's method, as data: the driver it builds, the
+//!   topics it takes;
+//! - [`registration`]: the interface ICP and the grid search implement for the driver;
+//! - [`fused`]: the one odometry driver, and the default recipe: Doppler and the tracker's turn
+//!   predict, ICP and the grid search register from the prediction, what agrees is fused and
+//!   integrated (or one registration alone, a seed's method).
 
 pub mod doppler;
 pub mod fused;
@@ -20,12 +24,12 @@ pub mod grid_search;
 pub mod icp;
 pub mod icp_odometry;
 pub mod keyframe;
+pub mod method;
 pub mod odometry;
+pub mod registration;
 
 pub use doppler::{doppler_velocity, DopplerConfig, RadarVelocity};
-pub use fused::{
-    FusedConfig, FusedCounts, FusedError, FusedFrame, FusedOdometry, FusedOutput, StepSources,
-};
+pub use fused::{FusedConfig, FusedCounts, FusedError, FusedOdometry, FusedOutput, StepSources};
 pub use grid_search::{
     match_scans, GridMatchOutput, GridMatcher, GridOdometry, GridOdometryConfig, GridResult,
     GridSearchConfig, GridStatus, Scan, ScanGeometry,
@@ -36,6 +40,8 @@ pub use icp_odometry::{
     TrackerTurnConfig,
 };
 pub use keyframe::KeyframeConfig;
+pub use method::Method;
 pub use odometry::{
     Continuation, Odometry, OdometryConfig, OdometryOutput, PoseCheckpoint, StepEstimate, Twist,
 };
+pub use registration::{RadarFrame, Registration, Takes};
