@@ -78,11 +78,7 @@ impl Recorded {
                 }
                 Some((h, k)) if !h.stream.is_end_of_stream() => {
                     self.tracks.insert(h.stream.stamp_ns, k);
-                    if let Some((since_stamp_ns, yaw_rad)) = h.measured_turn() {
-                        let turn = MeasuredTurn {
-                            since_stamp_ns,
-                            yaw_rad,
-                        };
+                    if let Some(turn) = MeasuredTurn::of(&h) {
                         self.turns.insert(h.stream.stamp_ns, turn);
                     }
                 }
@@ -315,14 +311,7 @@ fn main() -> Result<()> {
             .detections
             .keys()
             .zip(&turns)
-            .filter_map(|(&stamp, t)| {
-                let t = (*t)?;
-                let turn = MeasuredTurn {
-                    since_stamp_ns: t.since_stamp_ns,
-                    yaw_rad: t.yaw_rad,
-                };
-                Some((stamp, turn))
-            })
+            .filter_map(|(&stamp, t)| Some((stamp, MeasuredTurn::from((*t)?))))
             .collect();
         rec.tracks = tracks;
     }

@@ -343,13 +343,7 @@ impl Matching<'_> {
         let (pending, [tracks, detections, maps, keypoints]) =
             (&mut self.pending, &mut self.newest);
         take(self.tracks, pending, tracks, |p, h, ts| {
-            let turn = h
-                .measured_turn()
-                .map(|(since_stamp_ns, yaw_rad)| MeasuredTurn {
-                    since_stamp_ns,
-                    yaw_rad,
-                });
-            p.tracks = Some((ts.to_vec(), turn));
+            p.tracks = Some((ts.to_vec(), MeasuredTurn::of(h)));
         })?;
         take(self.detections, pending, detections, |p, _, ds| {
             p.detections = Some(ds.to_vec())

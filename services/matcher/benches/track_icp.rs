@@ -119,10 +119,7 @@ fn run(
         tracker.update_into(stamp, dets, ego, &mut tracks).unwrap();
         let t1 = Instant::now();
         // As the pipeline: the tracker's own turn estimate travels with its tracks.
-        let turn = tracker.last_estimated_turn().map(|t| MeasuredTurn {
-            since_stamp_ns: t.since_stamp_ns,
-            yaw_rad: t.yaw_rad,
-        });
+        let turn = tracker.last_estimated_turn().map(MeasuredTurn::from);
         let out = matcher.process_tracks(stamp, &tracks, turn).unwrap();
         let t2 = Instant::now();
         if let Some(o) = out {

@@ -371,9 +371,11 @@ impl FusedOdometry {
         };
         let prev = self.prev_stamp_ns.replace(f.stamp_ns);
         let prev_velocity = std::mem::replace(&mut self.prev_velocity, velocity);
-        let turn = f
-            .turn
-            .filter(|t| prev == Some(t.since_stamp_ns) && t.yaw_rad.is_finite());
+        let turn = f.turn.filter(|t| {
+            prev == Some(t.since_stamp_ns)
+                && t.yaw_rad.is_finite()
+                && t.support >= self.cfg.icp.tracker_turn.min_support
+        });
         let prediction = prev.map(|p| {
             let dt = (f.stamp_ns - p) as f64 * 1e-9;
             self.predict(dt, prev_velocity.as_ref(), velocity.as_ref(), turn)
@@ -778,6 +780,7 @@ mod tests {
             let turn = (k > 0).then(|| MeasuredTurn {
                 since_stamp_ns: stamp - 100_000_000,
                 yaw_rad: w * dt,
+                support: 14,
             });
             let out = fused
                 .process(&without_map(stamp, &tracks, turn, &detections))
@@ -879,6 +882,7 @@ mod tests {
                         turn: (k > 0).then(|| MeasuredTurn {
                             since_stamp_ns: stamp - 100_000_000,
                             yaw_rad: w * dt,
+                            support: 14,
                         }),
                         detections: &detections,
                         map: Some((&header, &power)),
@@ -936,6 +940,7 @@ mod tests {
             let turn = (k > 0).then(|| MeasuredTurn {
                 since_stamp_ns: stamp - 100_000_000,
                 yaw_rad: w * dt,
+                support: 14,
             });
             let expected = direct.process_tracks(stamp, &tracks, turn).unwrap();
             let out = driver

@@ -10,7 +10,10 @@ use crate::odometry::{
     platform_step_from_point_transform, positive_finite, Odometry, OdometryConfig, OdometryOutput,
     StepEstimate, Twist,
 };
-use egoradar_types::msg::{Track, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE};
+use egoradar_tracker::EstimatedTurn;
+use egoradar_types::msg::{
+    Track, TracksHeader, ODOMETRY_ICP, TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE,
+};
 use egoradar_types::Se2;
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
@@ -75,6 +78,9 @@ pub struct TrackerTurnConfig {
     /// An ICP step whose yaw differs from the turn by more than this many sigmas (of both)
     /// is matched again from the turn, and refused if it still disagrees.
     pub max_disagreement_sigma: f64,
+    /// A turn fewer tracks voted for is not used (neither by ICP nor, in the fused
+    /// odometry, as the prediction's yaw).
+    pub min_support: u32,
 }
 
 impl Default for TrackerTurnConfig {
@@ -83,6 +89,7 @@ impl Default for TrackerTurnConfig {
             enabled: true,
             sigma_deg: 1.0,
             max_disagreement_sigma: 2.0,
+            min_support: 0,
         }
     }
 }
@@ -95,6 +102,31 @@ pub struct MeasuredTurn {
     pub since_stamp_ns: u64,
     /// Counter-clockwise positive, rad.
     pub yaw_rad: f64,
+    /// Tracks whose bearing change voted for it.
+    pub support: u32,
+}
+
+impl MeasuredTurn {
+    /// The turn a tracks message carries, if the tracker measured one.
+    pub fn of(header: &TracksHeader) -> Option<Self> {
+        header
+            .measured_turn()
+            .map(|(since_stamp_ns, yaw_rad)| Self {
+                since_stamp_ns,
+                yaw_rad,
+                support: header.turn_support,
+            })
+    }
+}
+
+impl From<EstimatedTurn> for MeasuredTurn {
+    fn from(t: EstimatedTurn) -> Self {
+        Self {
+            since_stamp_ns: t.since_stamp_ns,
+            yaw_rad: t.yaw_rad,
+            support: t.support,
+        }
+    }
 }
 
 impl TrackerTurnConfig {
@@ -102,6 +134,11 @@ impl TrackerTurnConfig {
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         positive_finite("sigma_deg", self.sigma_deg)?;
         positive_finite("max_disagreement_sigma", self.max_disagreement_sigma)
+    }
+
+    /// Whether `turn` is one to use: enabled, finite, with enough support.
+    pub fn usable(&self, turn: &MeasuredTurn) -> bool {
+        self.enabled && turn.yaw_rad.is_finite() && turn.support >= self.min_support
     }
 
     /// The step's yaw combined with the measured `turn` (rad): the one-dimensional Kalman
@@ -355,11 +392,7 @@ impl IcpOdometry {
             None => Se2::IDENTITY,
         };
         let turn = turn
-            .filter(|t| {
-                self.cfg.tracker_turn.enabled
-                    && t.yaw_rad.is_finite()
-                    && t.since_stamp_ns == prev.stamp_ns
-            })
+            .filter(|t| self.cfg.tracker_turn.usable(t) && t.since_stamp_ns == prev.stamp_ns)
             .map(|t| t.yaw_rad);
         let platform_step =
             |r: &IcpResult| platform_step_from_point_transform(&r.transform, &r.covariance);
@@ -517,6 +550,29 @@ mod tests {
                 ]
             })
             .collect()
+    }
+
+    #[test]
+    fn a_turn_too_few_tracks_voted_for_is_not_used() {
+        let cfg = TrackerTurnConfig {
+            min_support: 5,
+            ..TrackerTurnConfig::default()
+        };
+        let turn = |support, yaw_rad| MeasuredTurn {
+            since_stamp_ns: 0,
+            yaw_rad,
+            support,
+        };
+        assert!(cfg.usable(&turn(5, 0.1)));
+        assert!(!cfg.usable(&turn(4, 0.1)));
+        assert!(!cfg.usable(&turn(9, f64::NAN)));
+        let off = TrackerTurnConfig {
+            enabled: false,
+            ..cfg
+        };
+        assert!(!off.usable(&turn(9, 0.1)));
+        // The default takes every turn the tracker measured.
+        assert!(TrackerTurnConfig::default().usable(&turn(1, 0.1)));
     }
 
     #[test]

@@ -417,6 +417,7 @@ fn a_step_that_contradicts_the_trackers_turn_is_refused() {
         (k > 0).then(|| MeasuredTurn {
             since_stamp_ns: (k as u64 - 1) * 100_000_000,
             yaw_rad: deg.to_radians(),
+            support: 10,
         })
     };
     let mut m = IcpOdometry::new(MatcherConfig::default()).unwrap();
