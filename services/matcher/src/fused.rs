@@ -144,17 +144,23 @@ pub struct FusedCounts {
 /// large that it never refuses a registration, which is the better guess of a corner's onset.
 const UNMEASURED_VARIANCE: f64 = 1e6;
 
-/// The step predicted from the Doppler velocity and the turn.
+/// The step from the last frame predicted from the Doppler velocity and the turn, and what
+/// it was predicted from.
 #[derive(Debug, Clone, Copy)]
 struct Prediction {
     step: Se2,
     cov: Matrix3<f64>,
     /// Both the translation (Doppler) and the yaw (turn) were measured.
     measured: bool,
+    /// The last frame's stamp, ns.
+    from_stamp_ns: u64,
     /// The step's interval, s.
     dt: f64,
     /// The constant-velocity step over it.
     constant_velocity: Se2,
+    /// The Doppler velocities of the last frame and this one.
+    velocities: (Option<RadarVelocity>, Option<RadarVelocity>),
+    turn: Option<MeasuredTurn>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -363,26 +369,32 @@ impl FusedOdometry {
         if !self.fusion {
             return self.single_step(f);
         }
-        // 1. Predict.
-        let velocity = if self.cfg.doppler.enabled {
-            doppler_velocity(f.detections, &self.cfg.doppler)
-        } else {
-            None
+        let prediction = self.predict(f);
+        self.register(f, prediction.as_ref());
+        let Some(prediction) = prediction else {
+            return Ok(None);
         };
-        let prev = self.prev_stamp_ns.replace(f.stamp_ns);
-        let prev_velocity = std::mem::replace(&mut self.prev_velocity, velocity);
-        let turn = f.turn.filter(|t| {
-            prev == Some(t.since_stamp_ns)
-                && t.yaw_rad.is_finite()
-                && t.support >= self.cfg.icp.tracker_turn.min_support
+        let (estimate, sources) = self.fuse(&prediction);
+        // 4. Integrate: a step nothing measured is the flagged constant-velocity fallback.
+        let odometry = self.odo.integrate(&StepEstimate {
+            from_stamp_ns: prediction.from_stamp_ns,
+            to_stamp_ns: f.stamp_ns,
+            step: estimate.map_or(prediction.step, |m| m.step),
+            covariance: estimate.map_or(prediction.cov, |m| m.cov),
+            points_used: f.tracks.len() as u32,
+            residual: 0.0,
+            method: ODOMETRY_FUSED,
+            valid: estimate.is_some(),
         });
-        let prediction = prev.map(|p| {
-            let dt = (f.stamp_ns - p) as f64 * 1e-9;
-            self.predict(dt, prev_velocity.as_ref(), velocity.as_ref(), turn)
-        });
-        // 2. Register, in the order they are trusted, each from the prediction. Once one
-        // agrees with a measured prediction it is taken, and the rest match their frame after
-        // the pose is out (`catch_up`).
+        Ok(Some(FusedOutput { odometry, sources }))
+    }
+
+    /// Step 2: register `f`, in the order they are trusted, each from the prediction. Once one
+    /// agrees with a measured prediction it is taken, and the rest match their frame after
+    /// the pose is out ([`Self::catch_up`]).
+    fn register(&mut self, f: &RadarFrame, prediction: Option<&Prediction>) {
+        let gate2 = self.cfg.max_prior_disagreement_sigma.powi(2);
+        let defer = self.cfg.icp_first && self.cfg.grid_off_latency_path;
         let mut trusted = false;
         for i in 0..self.registrations.len() {
             self.steps[i] = None;
@@ -395,42 +407,21 @@ impl FusedOdometry {
                     continue;
                 }
             }
-            let start = slot.start(prediction.as_ref());
+            let start = slot.start(prediction);
             if trusted {
                 self.deferred.push((i, start));
                 continue;
             }
-            let step = slot.register(start, prev);
+            let step = slot.register(start, prediction.map(|p| p.from_stamp_ns));
             self.steps[i] = step;
-            trusted = self.cfg.icp_first
-                && self.cfg.grid_off_latency_path
+            trusted = defer
                 && prediction.is_some_and(|p| {
                     p.measured
                         && step.is_some_and(|m| {
-                            self.prior_distance2(&m, &p, prev_velocity.as_ref(), velocity.as_ref())
-                                .is_some_and(|d2| {
-                                    d2 <= self.cfg.max_prior_disagreement_sigma.powi(2)
-                                })
+                            self.prior_distance2(&m, p).is_some_and(|d2| d2 <= gate2)
                         })
                 });
         }
-        let (Some(from), Some(prediction)) = (prev, prediction) else {
-            return Ok(None);
-        };
-        // 3. Fuse.
-        let (estimate, sources) = self.fuse(prediction, turn, prev_velocity, velocity);
-        // 4. Integrate.
-        let odometry = self.odo.integrate(&StepEstimate {
-            from_stamp_ns: from,
-            to_stamp_ns: f.stamp_ns,
-            step: estimate.map_or(prediction.step, |m| m.step),
-            covariance: estimate.map_or(prediction.cov, |m| m.cov),
-            points_used: f.tracks.len() as u32,
-            residual: 0.0,
-            method: ODOMETRY_FUSED,
-            valid: estimate.is_some(),
-        });
-        Ok(Some(FusedOutput { odometry, sources }))
     }
 
     /// [`Self::single`]'s step: the registration's own, from its own prediction.
@@ -467,15 +458,9 @@ impl FusedOdometry {
     /// Squared Mahalanobis distance of a registration from the prediction, the Doppler
     /// translation taken at the registration's own yaw rate: with the radar ahead of
     /// base_link, a turn adds ω × mount to the velocity the radar sees.
-    fn prior_distance2(
-        &self,
-        m: &Measured,
-        prediction: &Prediction,
-        prev_v: Option<&RadarVelocity>,
-        curr_v: Option<&RadarVelocity>,
-    ) -> Option<f64> {
+    fn prior_distance2(&self, m: &Measured, prediction: &Prediction) -> Option<f64> {
         let (mut pred, mut pred_cov) = (prediction.step, prediction.cov);
-        if let (Some(p), Some(c)) = (prev_v, curr_v) {
+        if let (Some(p), Some(c)) = &prediction.velocities {
             let (t, tc) = doppler_translation(&self.mount, p, c, m.step.yaw, prediction.dt);
             (pred.x, pred.y) = (t[0], t[1]);
             pred_cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&tc);
@@ -483,15 +468,23 @@ impl FusedOdometry {
         mahalanobis2(&m.step, &m.cov, &pred, &pred_cov)
     }
 
-    /// The step from the Doppler velocities of the two frames and the measured turn; what
-    /// they leave out from the constant-velocity prediction, with the fallback's sigmas.
-    fn predict(
-        &self,
-        dt: f64,
-        prev_v: Option<&RadarVelocity>,
-        curr_v: Option<&RadarVelocity>,
-        turn: Option<MeasuredTurn>,
-    ) -> Prediction {
+    /// Step 1: predict the step to `f` from the Doppler velocities of the last frame and this one
+    /// and the tracker's turn; what they leave out from constant velocity, with the
+    /// fallback's sigmas. `None` for the first frame.
+    fn predict(&mut self, f: &RadarFrame) -> Option<Prediction> {
+        let velocity = if self.cfg.doppler.enabled {
+            doppler_velocity(f.detections, &self.cfg.doppler)
+        } else {
+            None
+        };
+        let prev_v = std::mem::replace(&mut self.prev_velocity, velocity);
+        let from = self.prev_stamp_ns.replace(f.stamp_ns)?;
+        let turn = f.turn.filter(|t| {
+            t.since_stamp_ns == from
+                && t.yaw_rad.is_finite()
+                && t.support >= self.cfg.icp.tracker_turn.min_support
+        });
+        let dt = (f.stamp_ns - from) as f64 * 1e-9;
         let cv = self.odo.predict_step(dt);
         let (yaw, yaw_var) = match turn {
             Some(t) => (
@@ -506,7 +499,7 @@ impl FusedOdometry {
             yaw_var,
         ));
         let mut step = Se2::new(cv.x, cv.y, yaw);
-        let doppler = match (prev_v, curr_v) {
+        let doppler = match (&prev_v, &velocity) {
             (Some(p), Some(c)) if dt > 0.0 => {
                 let (t, tc) = doppler_translation(&self.mount, p, c, yaw, dt);
                 step.x = t[0];
@@ -516,30 +509,26 @@ impl FusedOdometry {
             }
             _ => false,
         };
-        Prediction {
+        Some(Prediction {
             step,
             cov,
             measured: doppler && turn.is_some(),
+            from_stamp_ns: from,
             dt,
             constant_velocity: cv,
-        }
+            velocities: (prev_v, velocity),
+            turn,
+        })
     }
 
-    /// Combine this frame's registered steps (see the module's recipe). `None`: nothing
-    /// measured the step.
-    fn fuse(
-        &mut self,
-        prediction: Prediction,
-        turn: Option<MeasuredTurn>,
-        prev_v: Option<RadarVelocity>,
-        curr_v: Option<RadarVelocity>,
-    ) -> (Option<Measured>, StepSources) {
+    /// Step 3: fuse this frame's registered steps (see the module's recipe). `None`: nothing
+    /// measured the step, which is then integrated as the flagged fallback.
+    fn fuse(&mut self, prediction: &Prediction) -> (Option<Measured>, StepSources) {
         let gate = self.cfg.max_prior_disagreement_sigma;
         let mut chosen: Option<(Measured, f64, StepSources)> = None;
         for (i, step) in self.steps.iter().enumerate() {
             let Some(b) = step else { continue };
-            let Some(db) = self.prior_distance2(b, &prediction, prev_v.as_ref(), curr_v.as_ref())
-            else {
+            let Some(db) = self.prior_distance2(b, prediction) else {
                 continue;
             };
             if db > gate * gate {
@@ -577,7 +566,7 @@ impl FusedOdometry {
         }
         let (fused, sources) = match chosen {
             Some((mut m, _, sources)) => {
-                self.add_what_it_did_not_take(&mut m, sources, turn, prev_v, curr_v, prediction.dt);
+                self.add_what_it_did_not_take(&mut m, sources, prediction);
                 (Some(m), sources)
             }
             None if prediction.measured => {
@@ -607,10 +596,7 @@ impl FusedOdometry {
         &self,
         m: &mut Measured,
         sources: StepSources,
-        turn: Option<MeasuredTurn>,
-        prev_v: Option<RadarVelocity>,
-        curr_v: Option<RadarVelocity>,
-        dt: f64,
+        prediction: &Prediction,
     ) {
         let (mut took_turn, mut took_doppler) = (false, false);
         for (i, s) in self.registrations.iter().enumerate() {
@@ -621,7 +607,7 @@ impl FusedOdometry {
             }
         }
         if !took_doppler && self.cfg.doppler_into_icp {
-            if let (Some(p), Some(c)) = (prev_v.as_ref(), curr_v.as_ref()) {
+            if let (Some(p), Some(c)) = &prediction.velocities {
                 // The translation only: through ICP's dy–dyaw correlation Doppler moved the
                 // yaw of a loop's corners (ATE_yaw 0.70° → 2.18°).
                 for (r, k) in [(0, 2), (1, 2), (2, 0), (2, 1)] {
@@ -633,13 +619,13 @@ impl FusedOdometry {
                     &self.mount,
                     p,
                     c,
-                    dt,
+                    prediction.dt,
                     &self.cfg.doppler,
                 );
             }
         }
         if !took_turn {
-            if let Some(t) = turn {
+            if let Some(t) = prediction.turn {
                 if let Some((s, c)) = self.cfg.icp.tracker_turn.fuse(m.step, &m.cov, t.yaw_rad) {
                     (m.step, m.cov) = (s, c);
                 }
