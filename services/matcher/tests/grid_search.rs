@@ -162,6 +162,36 @@ fn search_is_centred_on_the_prediction() {
     assert!(!r.is_valid(), "{:?}", r.status);
 }
 
+/// A prediction that carried a corner's turn past its end: 11° off, the truth beyond the
+/// coarse grid's ±10°. Re-centred once on that edge, the coarse search finds it.
+#[test]
+fn a_coarse_best_on_the_edge_is_searched_again_around_it() {
+    let g = angle_grid(256);
+    let sc = scene(4, 30);
+    let truth = Se2::new(0.3, 0.0, 2f64.to_radians());
+    let prev = scan(&g, &sc, Se2::IDENTITY, 1, 0);
+    let curr = scan(&g, &sc, truth, 2, 1);
+    let kps = sc.keypoints(&g, Se2::IDENTITY, Se2::IDENTITY);
+    let predicted = Se2::new(0.3, 0.0, 13f64.to_radians());
+    let once = GridSearchConfig::default();
+    let r = match_scans(&prev, &kps, &curr, predicted, &once).unwrap();
+    assert_eq!(r.status, GridStatus::AtSearchBoundary, "{r:?}");
+    let again = GridSearchConfig {
+        max_coarse_recentres: 1,
+        ..GridSearchConfig::default()
+    };
+    let r = match_scans(&prev, &kps, &curr, predicted, &again).unwrap();
+    assert_eq!(r.status, GridStatus::Ok, "{r:?}");
+    assert_within_fine_step(&r.step, &truth, &again);
+    // With the truth in reach from the start nothing changes.
+    let near = Se2::new(0.3, 0.0, 3f64.to_radians());
+    let (a, b) = (
+        match_scans(&prev, &kps, &curr, near, &once).unwrap(),
+        match_scans(&prev, &kps, &curr, near, &again).unwrap(),
+    );
+    assert_eq!(a, b);
+}
+
 #[test]
 fn radar_mount_offset_is_respected() {
     let cfg = GridSearchConfig::default();

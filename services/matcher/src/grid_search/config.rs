@@ -106,6 +106,14 @@ pub struct GridSearchConfig {
     pub fine: SearchGrid,
     /// Fine searches re-centred on their best while it lies on the fine grid's edge.
     pub max_fine_recentres: u32,
+    /// Coarse searches re-centred on the turn of their best while it lies on the edge of the
+    /// turns searched. Off (0) by default: on the tuning seeds 1–3 of the scenario suite one
+    /// re-centre took g-dense-loop from ATE_yaw 4.05° to 1.30° (a constant-velocity turn
+    /// carried 9° past a corner's end) and wc-sparse-eight from 71° to 29°, but g-sparse-scurve
+    /// from 1.21° to 3.09° (a false peak past the edge of a sparse scene); on the held-out
+    /// seeds 4–6 it left g-dense-loop as it was (1.90° → 1.89°) and took wc-sparse-eight from
+    /// 28.3° to 49.7°.
+    pub max_coarse_recentres: u32,
     /// ROI half size in range bins (`h_r`: the ROI is 2·h_r + 1 bins long).
     pub roi_half_range_bins: usize,
     /// ROI half size in azimuth bins (`h_a`).
@@ -148,6 +156,7 @@ impl Default for GridSearchConfig {
             coarse: SearchGrid::SEED_COARSE,
             fine: SearchGrid::SEED_FINE,
             max_fine_recentres: 2,
+            max_coarse_recentres: 0,
             roi_half_range_bins: 2,
             roi_half_azimuth_bins: 2,
             max_keypoints: 64,

@@ -63,7 +63,10 @@ impl Evaluated {
             })
     }
     fn on_edge(&self, i: [usize; 3]) -> bool {
-        (0..3).any(|a| i[a] == 0 || i[a] == 2 * self.sides[a])
+        (0..3).any(|a| self.on_edge_of(i, a))
+    }
+    fn on_edge_of(&self, i: [usize; 3], axis: usize) -> bool {
+        i[axis] == 0 || i[axis] == 2 * self.sides[axis]
     }
 }
 
@@ -192,17 +195,30 @@ impl GridMatcher {
         let mut centre = [s0.x, s0.y, s0.yaw];
         if with_coarse {
             let mut coarse = std::mem::take(&mut self.coarse);
-            self.evaluate(&mut coarse, view, self.cfg.coarse, centre, min_n);
-            scored = coarse.scores.len() as u32;
-            let Some((cb, cbest)) = coarse.best() else {
-                self.coarse = coarse;
-                let mut r = GridResult::failed(prev, curr, initial, GridStatus::NoOverlap);
-                r.keypoints_used = keypoints as u32;
-                r.samples = n_samples as u32;
-                r.candidates_scored = scored;
-                return r;
+            let mut recentres = 0;
+            let (cbest, ci) = loop {
+                self.evaluate(&mut coarse, view, self.cfg.coarse, centre, min_n);
+                scored += coarse.scores.len() as u32;
+                let Some((cb, cbest)) = coarse.best() else {
+                    self.coarse = coarse;
+                    let mut r = GridResult::failed(prev, curr, initial, GridStatus::NoOverlap);
+                    r.keypoints_used = keypoints as u32;
+                    r.samples = n_samples as u32;
+                    r.candidates_scored = scored;
+                    return r;
+                };
+                let ci = coarse.coords(cb);
+                // A best on the edge of the turns searched: the prediction's turn was further
+                // off than the search reaches (a constant-velocity turn carried past a
+                // corner's end). Searched again around that turn; an edge in translation is
+                // left to fail (re-centred there, sparse scenes found false peaks).
+                if coarse.on_edge_of(ci, 2) && recentres < self.cfg.max_coarse_recentres {
+                    recentres += 1;
+                    centre[2] = coarse.candidate(ci)[2];
+                    continue;
+                }
+                break (cbest, ci);
             };
-            let ci = coarse.coords(cb);
             let median = self.median_score(&coarse.scores);
             coarse_peak = Some(CoarsePeak {
                 best: cbest,
