@@ -246,6 +246,7 @@ pub fn run(settings: Settings) -> Result<()> {
         newest: [None; 4],
         errors: 0,
         incomplete: 0,
+        spare_maps: Vec::new(),
     };
     let mut inputs = Inputs::new();
     for input in [
@@ -292,11 +293,16 @@ struct Matching<'a> {
     newest: [Option<u64>; 4],
     errors: u64,
     incomplete: u64,
+    /// Map buffers of matched frames, for the next ones.
+    spare_maps: Vec<Vec<f32>>,
 }
 
 /// Frames held for their missing topics, at most: twice the 64 messages of history a
 /// restarted tracker or DSP can fill a gap from, so a stall or restart loses nothing.
 const MAX_PENDING_FRAMES: usize = 128;
+
+/// Map buffers kept for reuse, at most.
+const MAX_SPARE_MAPS: usize = 4;
 
 #[derive(Default)]
 struct PendingFrame {
@@ -348,8 +354,12 @@ impl Matching<'_> {
         take(self.detections, pending, detections, |p, _, ds| {
             p.detections = Some(ds.to_vec())
         })?;
+        let spare = &mut self.spare_maps;
         take(self.maps, pending, maps, |p, h, power| {
-            p.map = Some((*h, power.to_vec()))
+            let mut buffer = spare.pop().unwrap_or_default();
+            buffer.clear();
+            buffer.extend_from_slice(power);
+            p.map = Some((*h, buffer));
         })?;
         take(self.keypoints, pending, keypoints, |p, _, kps| {
             p.keypoints = Some(kps.to_vec())
@@ -379,39 +389,54 @@ impl Matching<'_> {
             if !(all || backlog || complete || passed) {
                 break;
             }
-            let frame = entry.remove();
-            if !self.poses.wants(stamp) {
-                continue;
+            let mut frame = entry.remove();
+            let map = frame.map.take();
+            if self.poses.wants(stamp) {
+                self.match_frame(stamp, frame, map.as_ref(), complete)?;
             }
-            let Some(driver) = self.driver.as_mut() else {
-                continue;
-            };
-            if !complete {
-                self.incomplete += 1;
+            // Maps are the big input: their buffers are reused.
+            if let Some((_, buffer)) = map.filter(|_| self.spare_maps.len() < MAX_SPARE_MAPS) {
+                self.spare_maps.push(buffer);
             }
-            let (tracks, turn) = frame.tracks.unwrap_or_default();
-            let detections = frame.detections.unwrap_or_default();
-            let keypoints = frame.keypoints.unwrap_or_default();
-            let input = RadarFrame {
-                stamp_ns: stamp,
-                tracks: &tracks,
-                turn,
-                detections: &detections,
-                map: frame.map.as_ref().map(|(h, p)| (h, p.as_slice())),
-                keypoints: &keypoints,
-            };
-            match driver.process(&input) {
-                Ok(step) => {
-                    let twist = driver.twist();
-                    self.poses
-                        .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?;
-                    // What a registration left for after the pose, off the pose's path.
-                    driver.catch_up();
-                }
-                Err(e) => {
-                    self.errors += 1;
-                    tracing::warn!("frame at {stamp} ns: {e}");
-                }
+        }
+        Ok(())
+    }
+
+    fn match_frame(
+        &mut self,
+        stamp: u64,
+        frame: PendingFrame,
+        map: Option<&(RangeAzimuthHeader, Vec<f32>)>,
+        complete: bool,
+    ) -> Result<()> {
+        let Some(driver) = self.driver.as_mut() else {
+            return Ok(());
+        };
+        if !complete {
+            self.incomplete += 1;
+        }
+        let (tracks, turn) = frame.tracks.unwrap_or_default();
+        let detections = frame.detections.unwrap_or_default();
+        let keypoints = frame.keypoints.unwrap_or_default();
+        let input = RadarFrame {
+            stamp_ns: stamp,
+            tracks: &tracks,
+            turn,
+            detections: &detections,
+            map: map.map(|(h, p)| (h, p.as_slice())),
+            keypoints: &keypoints,
+        };
+        match driver.process(&input) {
+            Ok(step) => {
+                let twist = driver.twist();
+                self.poses
+                    .frame(stamp, step.as_ref().map(|s| &s.odometry), twist)?;
+                // What a registration left for after the pose, off the pose's path.
+                driver.catch_up();
+            }
+            Err(e) => {
+                self.errors += 1;
+                tracing::warn!("frame at {stamp} ns: {e}");
             }
         }
         Ok(())
