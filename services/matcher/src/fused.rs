@@ -115,6 +115,10 @@ pub struct StepSources {
 }
 
 impl StepSources {
+    /// Whether the driver's `i`-th registration measured the step.
+    pub fn by(&self, i: usize) -> bool {
+        self.registrations & (1 << i) != 0
+    }
     fn registration(i: usize) -> Self {
         Self {
             registrations: 1 << i,
@@ -322,7 +326,7 @@ impl FusedOdometry {
         self.registrations
             .iter()
             .enumerate()
-            .filter(|(i, _)| sources.registrations & (1 << i) != 0)
+            .filter(|(i, _)| sources.by(*i))
             .map(|(_, s)| s.registration.name())
             .collect()
     }
@@ -479,11 +483,9 @@ impl FusedOdometry {
         };
         let prev_v = std::mem::replace(&mut self.prev_velocity, velocity);
         let from = self.prev_stamp_ns.replace(f.stamp_ns)?;
-        let turn = f.turn.filter(|t| {
-            t.since_stamp_ns == from
-                && t.yaw_rad.is_finite()
-                && t.support >= self.cfg.icp.tracker_turn.min_support
-        });
+        let turn = f
+            .turn
+            .filter(|t| t.since_stamp_ns == from && self.cfg.icp.tracker_turn.measured(t));
         let dt = (f.stamp_ns - from) as f64 * 1e-9;
         let cv = self.odo.predict_step(dt);
         let (yaw, yaw_var) = match turn {
@@ -600,7 +602,7 @@ impl FusedOdometry {
     ) {
         let (mut took_turn, mut took_doppler) = (false, false);
         for (i, s) in self.registrations.iter().enumerate() {
-            if sources.registrations & (1 << i) != 0 {
+            if sources.by(i) {
                 let takes = s.registration.takes();
                 took_turn |= takes.turn;
                 took_doppler |= takes.doppler;

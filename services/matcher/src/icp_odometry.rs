@@ -136,9 +136,15 @@ impl TrackerTurnConfig {
         positive_finite("max_disagreement_sigma", self.max_disagreement_sigma)
     }
 
-    /// Whether `turn` is one to use: enabled, finite, with enough support.
+    /// Whether ICP uses `turn`: enabled, and [`Self::measured`].
     pub fn usable(&self, turn: &MeasuredTurn) -> bool {
-        self.enabled && turn.yaw_rad.is_finite() && turn.support >= self.min_support
+        self.enabled && self.measured(turn)
+    }
+
+    /// Whether `turn` measures the step at all: finite, with enough support (the fused
+    /// prediction takes such a turn whether or not ICP does).
+    pub fn measured(&self, turn: &MeasuredTurn) -> bool {
+        turn.yaw_rad.is_finite() && turn.support >= self.min_support
     }
 
     /// The step's yaw combined with the measured `turn` (rad): the one-dimensional Kalman
